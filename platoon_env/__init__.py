@@ -1,0 +1,61 @@
+"""platoon_env: Jond's predecessor-following platoon differential game as a multi-agent
+RL environment (PettingZoo ParallelEnv, Gymnasium views), with exact dynamics.
+
+Importing the package registers:
+
+* PettingZoo: ``pettingzoo.make("parallel", "platoon_env/platoon-v0")`` and
+  ``pettingzoo.make("aec", "platoon_env/platoon-v0")``;
+* Gymnasium: ``gymnasium.make("platoon_env:Platoon-v0")`` (centralised, random initial
+  states around the paper example, dt = 0.1) and ``"platoon_env:PlatoonPaper-v0"``
+  (centralised, the paper's exact example, dt = 0.01).
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import pettingzoo
+
+from platoon_env.config import (
+    PRESETS,
+    PlatoonConfig,
+    make_config,
+    paper_example,
+    paper_random,
+)
+from platoon_env.env import PlatoonParallelEnv, agent_name, env, parallel_env
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PRESETS",
+    "PlatoonConfig",
+    "PlatoonParallelEnv",
+    "agent_name",
+    "env",
+    "make_config",
+    "paper_example",
+    "paper_random",
+    "parallel_env",
+]
+
+PETTINGZOO_ID = "platoon_env/platoon-v0"
+GYM_ID = "Platoon-v0"
+GYM_PAPER_ID = "PlatoonPaper-v0"
+
+
+def _register() -> None:
+    for kind, entry in (("parallel", "parallel_env"), ("aec", "env")):
+        registry = pettingzoo.parallel_registry if kind == "parallel" else pettingzoo.aec_registry
+        if PETTINGZOO_ID not in registry:
+            pettingzoo.register(kind, PETTINGZOO_ID, entry_point=f"platoon_env.env:{entry}")  # type: ignore[arg-type]
+    for gid, scenario in ((GYM_ID, "paper_random"), (GYM_PAPER_ID, "paper_example")):
+        if gid not in gymnasium.registry:
+            gymnasium.register(
+                id=gid,
+                entry_point="platoon_env.gym_env:CentralizedPlatoonEnv",
+                kwargs={"scenario": scenario},
+                disable_env_checker=False,
+            )
+
+
+_register()

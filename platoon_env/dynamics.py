@@ -1,0 +1,169 @@
+"""Third-order linearised longitudinal dynamics and their exact discretisation.
+
+Each vehicle i (paper, eq. dynamics)::
+
+    p_i' = v_i,   v_i' = a_i,   tau_i a_i' + a_i = u_i
+    x_i' = A_i x_i + B_i u_i,   A_i = [[0, 1, 0], [0, 0, 1], [0, 0, -1/tau_i]],
+                                B_i = [0, 0, 1/tau_i]^T
+
+With the input held constant over a step of length dt (zero-order hold) the exact
+discrete map is ``x_{k+1} = Ad x_k + Bd u_k`` with ``[[Ad, Bd], [0, 1]] =
+expm([[A, B], [0, 0]] dt)``. Because A has the same sparsity for every tau, Ad is upper
+triangular with ones on the first two diagonal entries; :func:`propagate` applies it
+component-wise, which is what makes a batched step cheap. Everything here is pure numpy/
+scipy and batched over leading axes.
+
+Arrays: states ``x`` are ``(..., n_vehicles, 3)`` [m, m/s, m/s^2]; inputs ``u`` are
+``(..., n_vehicles)`` [m/s^2].
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+F64 = NDArray[np.float64]
+
+
+def continuous_matrices(tau: ArrayLike) -> tuple[F64, F64]:
+    """A (..., 3, 3) and B (..., 3) of eq. (dynamics) for engine lags ``tau`` (...)."""
+    tau = np.asarray(tau, dtype=float)
+    A = np.zeros(tau.shape + (3, 3))
+    A[..., 0, 1] = 1.0
+    A[..., 1, 2] = 1.0
+    A[..., 2, 2] = -1.0 / tau
+    B = np.zeros(tau.shape + (3,))
+    B[..., 2] = 1.0 / tau
+    return A, B
+
+
+def zoh(tau: ArrayLike, dt: float) -> tuple[F64, F64]:
+    """Exact zero-order-hold discretisation: Ad (..., 3, 3), Bd (..., 3).
+
+    Computed as the matrix exponential of the augmented 4x4 matrix [[A, B], [0, 0]] dt.
+    """
+    A, B = continuous_matrices(tau)
+    M = np.zeros(A.shape[:-2] + (4, 4))
+    M[..., :3, :3] = A * dt
+    M[..., :3, 3] = B * dt
+    E = scipy.linalg.expm(M)
+    return np.ascontiguousarray(E[..., :3, :3]), np.ascontiguousarray(E[..., :3, 3])
+
+
+def expA(tau: ArrayLike, s: ArrayLike) -> F64:
+    """Closed form of e^{sA} (..., 3, 3), broadcasting ``tau`` against ``s``.
+
+    e^{sA} = [[1, s, tau^2 (e^{-s/tau} - 1 + s/tau)],
+              [0, 1, tau (1 - e^{-s/tau})],
+              [0, 0, e^{-s/tau}]]
+    """
+    tau, s = np.broadcast_arrays(np.asarray(tau, dtype=float), np.asarray(s, dtype=float))
+    e = np.exp(-s / tau)
+    out = np.zeros(tau.shape + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 1, 1] = 1.0
+    out[..., 0, 1] = s
+    out[..., 0, 2] = tau * tau * (e - 1.0) + tau * s
+    out[..., 1, 2] = tau * (1.0 - e)
+    out[..., 2, 2] = e
+    return out
+
+
+def psi(tau: float, t: float) -> F64:
+    """Psi(t) = int_0^t e^{(t-s)A} B B^T e^{(t-s)A^T} ds of eq. (Psi), (3, 3).
+
+    Van Loan's method: expm([[A, B B^T], [0, -A^T]] t) = [[F11, F12], [0, F22]] with
+    F11 = e^{tA} and F12 = int_0^t e^{(t-s)A} B B^T e^{-sA^T} ds, so Psi(t) = F12 F11^T
+    (symmetrised to remove rounding asymmetry).
+    """
+    return cross_gramian(tau, tau, t)
+
+
+def cross_gramian(tau_a: float, tau_b: float, t: float) -> F64:
+    """int_0^t e^{(t-s)A_a} B_a B_b^T e^{(t-s)A_b^T} ds, (3, 3), by Van Loan's method.
+
+    Equals :func:`psi` when tau_a == tau_b; needed for heterogeneous platoons.
+    """
+    Aa, Ba = continuous_matrices(tau_a)
+    Ab, Bb = continuous_matrices(tau_b)
+    M = np.zeros((6, 6))
+    M[:3, :3] = Aa
+    M[:3, 3:] = np.outer(Ba, Bb)
+    M[3:, 3:] = -Ab.T
+    E = scipy.linalg.expm(M * t)
+    # F12 e^{t A_b^T}: e^{t A_b^T} is the inverse of F22 = e^{-t A_b^T}.
+    out: F64 = E[:3, 3:] @ scipy.linalg.expm(Ab * t).T
+    return 0.5 * (out + out.T) if tau_a == tau_b else out
+
+
+class StepCoefficients(NamedTuple):
+    """The non-trivial entries of Ad and Bd per vehicle, shapes (n_vehicles,).
+
+    p' = p + dt v + pa a + pu u;  v' = v + va a + vu u;  a' = aa a + au u.
+    """
+
+    dt: float
+    pa: F64
+    va: F64
+    aa: F64
+    pu: F64
+    vu: F64
+    au: F64
+
+
+def step_coefficients(tau: ArrayLike, dt: float) -> StepCoefficients:
+    """Extract the structured ZOH coefficients from :func:`zoh` (computed once per config)."""
+    Ad, Bd = zoh(tau, dt)
+    return StepCoefficients(
+        dt=float(dt),
+        pa=Ad[..., 0, 2].copy(),
+        va=Ad[..., 1, 2].copy(),
+        aa=Ad[..., 2, 2].copy(),
+        pu=Bd[..., 0].copy(),
+        vu=Bd[..., 1].copy(),
+        au=Bd[..., 2].copy(),
+    )
+
+
+def propagate(x: F64, u: F64, c: StepCoefficients) -> F64:
+    """One exact ZOH step for a batch: x (..., n_vehicles, 3), u (..., n_vehicles).
+
+    Equal to ``einsum('vij,...vj->...vi', Ad, x) + u[..., None] * Bd`` (tested), using
+    the structure of Ad and Bd so that no 3x3 products are formed.
+    """
+    p = x[..., 0]
+    v = x[..., 1]
+    a = x[..., 2]
+    out = np.empty_like(x)
+    out[..., 0] = p + c.dt * v + c.pa * a + c.pu * u
+    out[..., 1] = v + c.va * a + c.vu * u
+    out[..., 2] = c.aa * a + c.au * u
+    return out
+
+
+def reachability(Ad: F64, Bd: F64, n_steps: int) -> F64:
+    """G (..., n_steps, 3) with G[k] = Ad^{K-1-k} Bd, so x_K = Ad^K x_0 + sum_k G[k] u_k."""
+    G = np.empty(Ad.shape[:-2] + (n_steps, 3))
+    g = Bd.copy()
+    for k in range(n_steps - 1, -1, -1):
+        G[..., k, :] = g
+        g = np.einsum("...ij,...j->...i", Ad, g)
+    return G
+
+
+def matrix_power(Ad: F64, n: int) -> F64:
+    """Ad^n, batched over leading axes."""
+    return np.linalg.matrix_power(Ad, n)
+
+
+def integrate_zoh(x0: F64, u: F64, c: StepCoefficients) -> F64:
+    """Trajectory (n_steps + 1, ..., n_vehicles, 3) of the ZOH system under inputs
+    u (n_steps, ..., n_vehicles)."""
+    traj = np.empty((u.shape[0] + 1,) + np.shape(x0))
+    traj[0] = x0
+    for k in range(u.shape[0]):
+        traj[k + 1] = propagate(traj[k], u[k], c)
+    return traj

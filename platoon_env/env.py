@@ -1,0 +1,334 @@
+"""PettingZoo ParallelEnv of the platoon differential game: a batch of one on the core."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from platoon_env import sim
+from platoon_env.config import PlatoonConfig, paper_example
+
+AgentID = str
+
+
+def agent_name(i: int) -> AgentID:
+    """Agent id of follower i (1..N), named after its index in the paper."""
+    return f"vehicle_{i}"
+
+
+def observation_space(config: PlatoonConfig) -> spaces.Box:
+    """Box of one follower's observation (see :data:`platoon_env.sim.OBS_FIELDS`)."""
+    low = np.full(sim.OBS_DIM, -np.inf, dtype=np.float32)
+    high = np.full(sim.OBS_DIM, np.inf, dtype=np.float32)
+    low[7], high[7] = 0.0, 1.0  # time to go
+    low[9:12] = 0.0  # omega, mu, tau are positive
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def action_space(config: PlatoonConfig) -> spaces.Box:
+    bound = 1.0 if config.action_scale == "normalized" else config.u_max
+    return spaces.Box(
+        np.full(1, -bound, dtype=np.float32), np.full(1, bound, dtype=np.float32),
+        dtype=np.float32,
+    )
+
+
+def state_space(config: PlatoonConfig) -> spaces.Box:
+    n = 1 + 4 * config.n_vehicles
+    low = np.full(n, -np.inf, dtype=np.float32)
+    high = np.full(n, np.inf, dtype=np.float32)
+    low[0], high[0] = 0.0, 1.0
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.float32]]):
+    """N followers behind a leader, each minimising its own performance index.
+
+    The model is Jond's predecessor-following platoon game (third-order linearised
+    longitudinal dynamics p' = v, v' = a, tau a' + a = u), integrated exactly with a
+    zero-order hold over each step of length ``dt``. See ``docs/env.md``.
+
+    ## Action Space
+    Per agent ``Box(-u_max, u_max, (1,), float32)``: the commanded acceleration u_i
+    [m/s^2], held constant over the step. With ``action_scale="normalized"`` the box is
+    [-1, 1] and u_i = u_max * action. Finite out-of-range actions are clipped to the box
+    and flagged in ``info["clipped"]``; non-finite actions raise ``ValueError``.
+
+    ## Observation Space
+    Per agent ``Box((12,), float32)``, raw physical units (no normalisation):
+
+    | idx | field | meaning | unit |
+    |---|---|---|---|
+    | 0 | gap_error | y_p = p_{i-1} - p_i - d_i | m |
+    | 1 | rel_velocity | y_v = v_{i-1} - v_i | m/s |
+    | 2 | rel_acceleration | y_a = a_{i-1} - a_i | m/s^2 |
+    | 3-5 | pred_* | y_i(T) if no vehicle applied any more input (free response) | m, m/s, m/s^2 |
+    | 6 | safety_margin | p_{i-1} - p_i - r_i (< 0: collision) | m |
+    | 7 | time_to_go | (T - t) / T | 1, in [0, 1] |
+    | 8 | predecessor_input | u_{i-1} on the previous step (V2V), 0 at t = 0 | m/s^2 |
+    | 9 | omega | omega_i | 1 |
+    | 10 | mu | mu_i | 1 |
+    | 11 | tau | tau_i | s |
+
+    Indices 9-11 let one shared policy tell vehicles apart. ``state()`` returns the
+    global state (float32, ``1 + 4 (N+1)``): time to go, then for each vehicle 0..N
+    p_i - p_0, v_i, a_i and its previous input.
+
+    ## Rewards
+    Minus the vehicle's own PI J_i (eq. cost, or eq. cost-col with collision avoidance),
+    split over the episode so that the undiscounted return is exactly -J_i:
+    ``"terminal"`` pays -(effort on the step) every step and the terminal cost at T;
+    ``"shaped"`` adds the potential-based shaping Phi_{k+1} - Phi_k with
+    Phi = -(terminal cost of the free-response prediction of y_i(T)), so the return is
+    -J_i + ``info["shaping_offset"]`` (a constant of the initial state).
+    The effort integral is exact for the piecewise-constant action.
+
+    ## Starting State
+    ``config.initial_state`` (the paper example's by default), plus Gaussian noise of
+    std ``config.init_noise`` per follower, re-drawn until the order is strict and every
+    gap exceeds r_i. ``reset(options={"initial_state": x0})`` sets an explicit (N+1, 3)
+    start.
+
+    ## Episode End
+    Truncation for all agents at t = T (K = T/dt steps). A collision (gap p_{i-1} - p_i
+    < r_i at a step's end) is recorded in ``info`` and terminates the episode for every
+    agent only if ``config.terminate_on_collision``. Agents are never removed mid-episode.
+
+    ## Info (per agent)
+    ``effort``, ``terminal``, ``collision_cost``, ``penalty`` (PI components accumulated
+    so far), ``pi`` (their sum; = J_i at T), ``shaping_offset``, ``gap`` [m],
+    ``min_gap`` [m], ``collision`` (gap < r_i now), ``collided`` (ever), ``clipped``,
+    ``u`` (applied input [m/s^2]), ``t`` [s].
+
+    ## Arguments
+    ``PlatoonParallelEnv(config=None, render_mode=None, **overrides)``: ``config`` is a
+    :class:`~platoon_env.config.PlatoonConfig` (default: the paper's example); keyword
+    ``overrides`` replace config fields; ``render_mode`` is ``None``, ``"rgb_array"``
+    or ``"human"``.
+    """
+
+    metadata = {
+        "name": "platoon_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 20,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        config: PlatoonConfig | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if config is None:
+            config = paper_example(**overrides)
+        elif overrides:
+            config = config.replace(**overrides)
+        if not isinstance(config, PlatoonConfig):
+            raise TypeError(f"config must be a PlatoonConfig, got {type(config).__name__}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.config = config
+        self.model = sim.make_model(config)
+        self.render_mode = render_mode
+        self.possible_agents = [agent_name(i) for i in range(1, config.n_followers + 1)]
+        self.agents: list[AgentID] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        obs_space = observation_space(config)
+        act_space = action_space(config)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self.state_space = state_space(config)
+        self._scale = config.u_max if config.action_scale == "normalized" else 1.0
+        self._bound = float(act_space.high[0])
+        self._rng: np.random.Generator | None = None
+        self._state: sim.SimState | None = None
+        self._clipped = np.zeros(config.n_followers, dtype=bool)
+        self._viewer: Any = None
+
+    # -------------------------------------------------------------- spaces
+    def observation_space(self, agent: AgentID) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: AgentID) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    # -------------------------------------------------------------- core API
+    def reset(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[dict[AgentID, NDArray[np.float32]], dict[AgentID, dict[str, Any]]]:
+        if seed is not None or self._rng is None:
+            self._rng, _ = seeding.np_random(seed)
+        options = dict(options or {})
+        unknown = set(options) - {"initial_state"}
+        if unknown:
+            raise KeyError(f"unknown reset options {sorted(unknown)}; known: ['initial_state']")
+        if "initial_state" in options:
+            x0 = self.config.replace(initial_state=options["initial_state"],
+                                     init_noise=(0.0, 0.0, 0.0)).x0[None]
+        else:
+            x0 = sim.sample_initial_states(self.config, self._rng, 1)
+        self._state = sim.init(self.model, x0)
+        self._clipped[:] = False
+        self.agents = list(self.possible_agents)
+        return self._observations(), self._infos()
+
+    def step(
+        self, actions: Mapping[AgentID, Any]
+    ) -> tuple[
+        dict[AgentID, NDArray[np.float32]],
+        dict[AgentID, float],
+        dict[AgentID, bool],
+        dict[AgentID, bool],
+        dict[AgentID, dict[str, Any]],
+    ]:
+        if self._state is None:
+            raise RuntimeError("step() called before reset()")
+        if self._state.done[0]:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        u = self.actions_to_inputs(actions)
+        result = sim.step(self.model, self._state, u[None])
+        self._state = result.state
+        terminated = bool(result.terminated[0])
+        truncated = bool(result.truncated[0])
+        obs = self._observations()
+        infos = self._infos()
+        rewards = {a: float(result.reward[0, i]) for i, a in enumerate(self.possible_agents)}
+        terms = {a: terminated for a in self.possible_agents}
+        truncs = {a: truncated for a in self.possible_agents}
+        if terminated or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terms, truncs, infos
+
+    def actions_to_inputs(self, actions: Mapping[AgentID, Any]) -> NDArray[np.float64]:
+        """Validate an actions dict and return the (N,) applied inputs u [m/s^2].
+
+        Raises KeyError for missing/unknown agents and ValueError for non-finite or
+        misshapen actions; sets the per-agent ``clipped`` flags. Does not touch the state.
+        """
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict keyed by agent, got {type(actions).__name__}")
+        keys = set(actions)
+        expected = set(self.possible_agents)
+        if keys != expected:
+            missing = sorted(expected - keys, key=self._index.get)
+            unknown = sorted(map(str, keys - expected))
+            raise KeyError(
+                f"actions must have exactly one entry per agent {self.possible_agents}; "
+                f"missing {missing}, unknown {unknown}"
+            )
+        a = np.empty(len(self.possible_agents))
+        for agent, value in actions.items():
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action of {agent} is not numeric: {value!r}") from exc
+            if arr.size != 1:
+                raise ValueError(
+                    f"action of {agent} must have shape (1,), got shape {arr.shape}"
+                )
+            v = float(arr.reshape(()))
+            if not np.isfinite(v):
+                raise ValueError(f"action of {agent} must be finite, got {v!r}")
+            a[self._index[agent]] = v
+        clipped = np.abs(a) > self._bound
+        self._clipped = clipped
+        return np.clip(a, -self._bound, self._bound) * self._scale
+
+    def inputs_to_actions(self, u: NDArray[np.float64]) -> dict[AgentID, NDArray[np.float32]]:
+        """Map physical inputs u (N,) [m/s^2] to this env's action dict (scale applied,
+        not clipped)."""
+        u = np.asarray(u, dtype=float).reshape(-1) / self._scale
+        return {a: np.array([u[i]], dtype=np.float32) for i, a in enumerate(self.possible_agents)}
+
+    def state(self) -> NDArray[np.float32]:
+        if self._state is None:
+            raise RuntimeError("state() called before reset()")
+        return sim.global_state(self.model, self._state)[0]
+
+    @property
+    def sim_state(self) -> sim.SimState:
+        """The batch-of-one core state (read-only view for evaluators and baselines)."""
+        if self._state is None:
+            raise RuntimeError("the env has not been reset")
+        return self._state
+
+    @property
+    def t(self) -> float:
+        return float(self.sim_state.k[0]) * self.config.dt
+
+    # -------------------------------------------------------------- helpers
+    def _observations(self) -> dict[AgentID, NDArray[np.float32]]:
+        assert self._state is not None
+        obs = sim.observe(self.model, self._state)[0]
+        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self) -> dict[AgentID, dict[str, Any]]:
+        s = self._state
+        assert s is not None
+        gaps = s.x[0, :-1, 0] - s.x[0, 1:, 0]
+        t = float(s.k[0]) * self.config.dt
+        infos = {}
+        for i, a in enumerate(self.possible_agents):
+            pi = s.effort[0, i] + s.terminal[0, i] + s.collision_cost[0, i] + s.penalty[0, i]
+            infos[a] = {
+                "effort": float(s.effort[0, i]),
+                "terminal": float(s.terminal[0, i]),
+                "collision_cost": float(s.collision_cost[0, i]),
+                "penalty": float(s.penalty[0, i]),
+                "pi": float(pi),
+                "shaping_offset": float(s.shaping_offset[0, i]),
+                "gap": float(gaps[i]),
+                "min_gap": float(s.min_gap[0, i]),
+                "collision": bool(s.in_collision[0, i]),
+                "collided": bool(s.collided[0, i]),
+                "clipped": bool(self._clipped[i]),
+                "u": float(s.u_prev[0, i + 1]),
+                "t": t,
+            }
+        return infos
+
+    # -------------------------------------------------------------- rendering
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode is None:
+            return None
+        if self._state is None:
+            raise RuntimeError("render() called before reset()")
+        from platoon_env import render as _render
+
+        frame = _render.frame(self.config, self._state.x[0], self.t)
+        if self.render_mode == "rgb_array":
+            return frame
+        self._viewer = _render.show(frame, self._viewer)
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            from platoon_env import render as _render
+
+            _render.close(self._viewer)
+            self._viewer = None
+
+
+def parallel_env(
+    config: PlatoonConfig | None = None, render_mode: str | None = None, **overrides: Any
+) -> PlatoonParallelEnv:
+    """The PettingZoo ParallelEnv (see :class:`PlatoonParallelEnv`)."""
+    return PlatoonParallelEnv(config, render_mode=render_mode, **overrides)
+
+
+def env(config: PlatoonConfig | None = None, render_mode: str | None = None, **overrides: Any):  # type: ignore[no-untyped-def]
+    """The AEC form, via PettingZoo's standard ``parallel_to_aec`` conversion."""
+    return parallel_to_aec(parallel_env(config, render_mode=render_mode, **overrides))

@@ -1,0 +1,108 @@
+"""The performance indices (PIs) of the platoon game, as pure batched functions.
+
+For follower i, with the relative error state (proof of Theorem 1)::
+
+    y_i = x_{i-1} - x_i - d_hat_i,   d_hat_i = [d_i, 0, 0]^T,   r_hat_i = [r_i, 0, 0]^T
+
+the PI of eq. (cost) is ``J_i = omega_i |y_i(T)|^2 + int_0^T effort_i dt`` with
+``effort_i = u_i^2`` ("absolute", the paper's eq. cost) or ``(u_{i-1} - u_i)^2``
+("relative", the integrand the proof of Theorem 1 actually minimises). With collision
+avoidance (eq. cost-col) the term::
+
+    c_i(y) = 1 / (mu_i |y + d_hat_i - r_hat_i|^2 + epsilon)
+
+is added at t = T ("terminal") or integrated over [0, T] ("running"). Note that
+y + d_hat - r_hat = x_{i-1} - x_i - r_hat. The collision-risk function of eq. (func-f)
+is ``f_i(y) = c_i(y)^2``.
+
+For piecewise-constant inputs on a grid of step dt the effort integral is exact:
+``dt * sum_k effort_i[k]``; the running collision term is integrated with the
+trapezoidal rule on the same grid (its integrand is not polynomial in t).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+F64 = NDArray[np.float64]
+
+
+def errors(x: F64, spacing: ArrayLike) -> F64:
+    """y_i = x_{i-1} - x_i - d_hat_i for i = 1..N: (..., N, 3) from x (..., N+1, 3)."""
+    y = x[..., :-1, :] - x[..., 1:, :]
+    y[..., 0] -= np.asarray(spacing, dtype=float)
+    return y
+
+
+def gaps(x: F64) -> F64:
+    """Bumper gaps p_{i-1} - p_i, (..., N) [m]."""
+    return x[..., :-1, 0] - x[..., 1:, 0]
+
+
+def effort_rate(u: F64, mode: str) -> F64:
+    """Integrand of the effort term for inputs u (..., N+1) (leader first): (..., N)."""
+    if mode == "absolute":
+        return u[..., 1:] ** 2
+    return (u[..., :-1] - u[..., 1:]) ** 2
+
+
+def terminal_error_cost(y: F64, omega: ArrayLike) -> F64:
+    """omega_i |y_i|^2, (..., N)."""
+    return np.asarray(omega) * np.einsum("...j,...j->...", y, y)
+
+
+def _shifted_sq(y: F64, spacing: ArrayLike, safe: ArrayLike) -> F64:
+    """|y + d_hat - r_hat|^2 = (y_p + d - r)^2 + y_v^2 + y_a^2, (..., N)."""
+    shift = np.asarray(spacing, dtype=float) - np.asarray(safe, dtype=float)
+    return (y[..., 0] + shift) ** 2 + y[..., 1] ** 2 + y[..., 2] ** 2
+
+
+def collision_term(
+    y: F64, spacing: ArrayLike, safe: ArrayLike, mu: ArrayLike, epsilon: float
+) -> F64:
+    """c_i(y) = 1 / (mu_i |y_i + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col)."""
+    return 1.0 / (np.asarray(mu) * _shifted_sq(y, spacing, safe) + epsilon)
+
+
+def collision_risk(
+    y: F64, spacing: ArrayLike, safe: ArrayLike, mu: ArrayLike, epsilon: float
+) -> F64:
+    """f(y_i) of eq. (func-f): 1 / (mu_i |y_i + d_hat_i - r_hat_i|^2 + epsilon)^2."""
+    return collision_term(y, spacing, safe, mu, epsilon) ** 2
+
+
+def performance_index(
+    traj: F64,
+    u: F64,
+    *,
+    dt: float,
+    spacing: ArrayLike,
+    safe: ArrayLike,
+    omega: ArrayLike,
+    mu: ArrayLike,
+    epsilon: float,
+    effort: str = "absolute",
+    collision_avoidance: str = "off",
+) -> dict[str, F64]:
+    """PI components of every follower from a sampled trajectory (reference evaluator).
+
+    Args:
+        traj: (K+1, ..., N+1, 3) states on the grid t_k = k dt.
+        u: (K, ..., N+1) piecewise-constant inputs, leader first.
+
+    Returns:
+        dict of (..., N) arrays: ``effort``, ``terminal`` (omega |y(T)|^2), ``collision``
+        (the CA term; 0 when off) and ``total``.
+    """
+    y = errors(traj, spacing)
+    eff = dt * effort_rate(u, effort).sum(axis=0)
+    term = terminal_error_cost(y[-1], omega)
+    if collision_avoidance == "off":
+        ca = np.zeros_like(term)
+    elif collision_avoidance == "terminal":
+        ca = collision_term(y[-1], spacing, safe, mu, epsilon)
+    else:
+        c = collision_term(y, spacing, safe, mu, epsilon)
+        ca = dt * (c.sum(axis=0) - 0.5 * (c[0] + c[-1]))
+    return {"effort": eff, "terminal": term, "collision": ca, "total": eff + term + ca}

@@ -1,0 +1,116 @@
+"""Gymnasium views of the platoon game (genuine ``gymnasium.Env`` subclasses).
+
+``CentralizedPlatoonEnv``: one agent controls every follower (joint action, joint
+observation). Its reward is the sum of the followers' rewards, so its return is minus
+the sum of the PIs (the social cost), plus the shaping offsets in shaped mode.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from platoon_env.config import PlatoonConfig, make_config
+from platoon_env.env import PlatoonParallelEnv
+
+
+class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """All N followers as one Gymnasium agent.
+
+    ## Action Space
+    ``Box(-b, b, (N,), float32)``: u_1..u_N (b = 1 with ``action_scale="normalized"``,
+    the default here, else u_max).
+
+    ## Observation Space
+    ``Box((N * 12,), float32)``: the N per-follower observations of
+    :class:`~platoon_env.env.PlatoonParallelEnv`, concatenated in vehicle order.
+
+    ## Rewards
+    Sum over followers of the ParallelEnv's rewards (return = -sum_i J_i).
+
+    ## Starting State / Episode End
+    As the ParallelEnv. ``info`` holds per-vehicle arrays ``pi``, ``effort``,
+    ``terminal``, ``collision_cost``, ``min_gap``, ``collided`` and ``clipped``.
+
+    ## Arguments
+    ``CentralizedPlatoonEnv(config=None, scenario="paper_random", render_mode=None,
+    **overrides)``: an explicit config, or a preset name from
+    :data:`platoon_env.config.PRESETS`, with config-field overrides.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        config: PlatoonConfig | None = None,
+        scenario: str = "paper_random",
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        overrides.setdefault("action_scale", "normalized")
+        if config is None:
+            config = make_config(scenario, **overrides)
+        else:
+            config = config.replace(**overrides)
+        self.par = PlatoonParallelEnv(config, render_mode=render_mode)
+        self.config = config
+        self.render_mode = render_mode
+        n = config.n_followers
+        box = self.par.observation_space(self.par.possible_agents[0])
+        self.observation_space = spaces.Box(
+            np.tile(box.low, n), np.tile(box.high, n), dtype=np.float32
+        )
+        act = self.par.action_space(self.par.possible_agents[0])
+        self.action_space = spaces.Box(
+            np.full(n, act.low[0], dtype=np.float32),
+            np.full(n, act.high[0], dtype=np.float32),
+            dtype=np.float32,
+        )
+
+    def _flat(self, obs: dict[str, NDArray[np.float32]]) -> NDArray[np.float32]:
+        return np.concatenate([obs[a] for a in self.par.possible_agents])
+
+    @staticmethod
+    def _stack(infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        keys = ("pi", "effort", "terminal", "collision_cost", "min_gap", "collided", "clipped")
+        vals = list(infos.values())
+        return {k: np.array([v[k] for v in vals]) for k in keys}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is None and self.par._rng is None:
+            # draw the ParallelEnv's seed from gymnasium's RNG so reset() is seedable
+            seed = int(self.np_random.integers(2**31))
+        obs, infos = self.par.reset(seed=seed, options=options)
+        return self._flat(obs), self._stack(infos)
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != (self.config.n_followers,):
+            raise ValueError(
+                f"action must have shape ({self.config.n_followers},), got {np.shape(action)}"
+            )
+        actions = {agent: a[i : i + 1] for i, agent in enumerate(self.par.possible_agents)}
+        obs, rew, term, trunc, infos = self.par.step(actions)
+        first = self.par.possible_agents[0]
+        return (
+            self._flat(obs),
+            float(sum(rew.values())),
+            bool(term[first]),
+            bool(trunc[first]),
+            self._stack(infos),
+        )
+
+    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
+        return self.par.render()
+
+    def close(self) -> None:
+        self.par.close()

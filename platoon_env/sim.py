@@ -1,0 +1,315 @@
+"""The batched functional core: reset, step, observe. numpy only; no Python loop over
+vehicles or platoons. Every env in this package (the PettingZoo ParallelEnv, the
+Gymnasium views, the vector envs) is a thin adapter over these functions; the
+ParallelEnv is a batch of one.
+
+Shapes: B platoons, N followers, N+1 vehicles (leader at index 0), K = T/dt steps.
+
+Rewards (per follower, per step k -> k+1, all in units of the PI)::
+
+    terminal mode:  r_k = -(dt * effort_k + R_k + P_k) - [k+1 == K] (omega |y_K|^2 + C_K)
+    shaped mode:    r_k = -(dt * effort_k + R_k + P_k) + Phi_{k+1} - Phi_k
+    Phi_k = -(omega |yhat_k|^2 + C(yhat_k)),   yhat_k = x_{i-1}^free(T) - x_i^free(T) - d_hat
+
+where effort_k is the effort integrand of the (constant) inputs on step k, R_k the
+running collision term on the step (trapezoidal, "running" mode only), C the terminal
+collision term ("terminal" mode only, else 0), P_k the collision penalty, and
+x^free(T) = e^{(T-t_k) A} x(t_k) the free (zero-input) response to the horizon. At k = K,
+yhat_K = y_K, so Phi_K is minus the terminal cost and the shaped return is
+``-J_i - Phi_0`` (Ng, Harada & Russell 1999, with gamma = 1): it differs from -J_i by a
+constant of the initial state alone, reported as ``shaping_offset`` = -Phi_0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from platoon_env import game
+from platoon_env.config import PlatoonConfig
+from platoon_env.dynamics import StepCoefficients, expA, propagate, step_coefficients
+
+F64 = NDArray[np.float64]
+OBS_DIM = 12
+OBS_FIELDS = (
+    "gap_error",  # y_p = p_{i-1} - p_i - d_i [m]
+    "rel_velocity",  # y_v = v_{i-1} - v_i [m/s]
+    "rel_acceleration",  # y_a = a_{i-1} - a_i [m/s^2]
+    "pred_gap_error",  # free-response prediction of y_p(T) [m]
+    "pred_rel_velocity",  # ... of y_v(T) [m/s]
+    "pred_rel_acceleration",  # ... of y_a(T) [m/s^2]
+    "safety_margin",  # p_{i-1} - p_i - r_i [m]; < 0 is a collision
+    "time_to_go",  # (T - t) / T in [0, 1]
+    "predecessor_input",  # u_{i-1} on the previous step [m/s^2] (0 at t = 0)
+    "omega",  # omega_i
+    "mu",  # mu_i
+    "tau",  # tau_i [s]
+)
+
+
+@dataclass(frozen=True)
+class Model:
+    """Arrays derived once from a :class:`PlatoonConfig` (all read-only)."""
+
+    config: PlatoonConfig
+    coeffs: StepCoefficients  # per vehicle, (N+1,)
+    tau: F64  # (N+1,) [s], leader first
+    spacing: F64  # (N,) [m]
+    safe: F64  # (N,) [m]
+    omega: F64  # (N,)
+    mu: F64  # (N,)
+    leader_u: F64  # (K,) [m/s^2]
+    free_coeffs: F64  # (K+1, 3, N+1): e^{(T-t_k)A} entries (0,2), (1,2), (2,2)
+    obs_static: F64  # (N, 3): omega, mu, tau per follower
+
+    @property
+    def n_steps(self) -> int:
+        return self.config.n_steps
+
+
+def make_model(config: PlatoonConfig) -> Model:
+    tau = np.array((config.leader_tau, *config.tau))
+    K = config.n_steps
+    la = np.zeros(K) if config.leader_accel is None else np.array(config.leader_accel)
+    to_go = config.horizon - config.dt * np.arange(K + 1)
+    to_go[-1] = 0.0
+    E = expA(tau[None, :], to_go[:, None])  # (K+1, N+1, 3, 3)
+    free = np.stack([E[..., 0, 2], E[..., 1, 2], E[..., 2, 2]], axis=1)
+    # entries (0,1) = s and (0,0) = (1,1) = 1 are applied in _free_terminal
+    omega = np.array(config.omega)
+    mu = np.array(config.mu)
+    model = Model(
+        config=config,
+        coeffs=step_coefficients(tau, config.dt),
+        tau=tau,
+        spacing=np.array(config.spacing),
+        safe=np.array(config.safe_distance),
+        omega=omega,
+        mu=mu,
+        leader_u=la,
+        free_coeffs=free,
+        obs_static=np.stack([omega, mu, tau[1:]], axis=-1),
+    )
+    for a in (model.tau, model.spacing, model.safe, model.omega, model.mu, model.leader_u,
+              model.free_coeffs, model.obs_static, *model.coeffs[1:]):
+        a.setflags(write=False)
+    return model
+
+
+class SimState(NamedTuple):
+    """State of B platoons. Every field has a leading batch axis."""
+
+    x: F64  # (B, N+1, 3) [m, m/s, m/s^2]
+    k: NDArray[np.int64]  # (B,) steps taken
+    u_prev: F64  # (B, N+1) inputs of the previous step (0 before the first)
+    effort: F64  # (B, N) accumulated effort cost  int effort dt
+    terminal: F64  # (B, N) omega |y(T)|^2, 0 until t = T
+    collision_cost: F64  # (B, N) accumulated collision-avoidance term
+    penalty: F64  # (B, N) accumulated collision penalties
+    potential: F64  # (B, N) Phi at the current step (shaped mode; else 0)
+    shaping_offset: F64  # (B, N) -Phi_0
+    min_gap: F64  # (B, N) smallest sampled gap so far [m]
+    in_collision: NDArray[np.bool_]  # (B, N) gap < r_i now
+    collided: NDArray[np.bool_]  # (B, N) gap < r_i at some sample so far
+    done: NDArray[np.bool_]  # (B,) terminated or truncated
+
+
+class StepResult(NamedTuple):
+    state: SimState
+    reward: F64  # (B, N)
+    terminated: NDArray[np.bool_]  # (B,)
+    truncated: NDArray[np.bool_]  # (B,)
+    u: F64  # (B, N+1) applied inputs (leader first)
+
+
+def _free_terminal(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
+    """x^free(T) = e^{(T - t_k) A} x for each vehicle: (B, N+1, 3)."""
+    c = model.free_coeffs[k]  # (B, 3, N+1)
+    s = model.config.horizon - model.config.dt * k  # (B,)
+    s = np.where(k >= model.n_steps, 0.0, s)[:, None]
+    p, v, a = x[..., 0], x[..., 1], x[..., 2]
+    out = np.empty_like(x)
+    out[..., 0] = p + s * v + c[:, 0] * a
+    out[..., 1] = v + c[:, 1] * a
+    out[..., 2] = c[:, 2] * a
+    return out
+
+
+def _terminal_cost(model: Model, y: F64) -> F64:
+    cost = game.terminal_error_cost(y, model.omega)
+    if model.config.collision_avoidance == "terminal":
+        cost = cost + game.collision_term(
+            y, model.spacing, model.safe, model.mu, model.config.epsilon
+        )
+    return cost
+
+
+def _potential(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
+    yhat = game.errors(_free_terminal(model, x, k), model.spacing)
+    return -_terminal_cost(model, yhat)
+
+
+def init(model: Model, x0: F64) -> SimState:
+    """Initial state of B platoons from x0 (B, N+1, 3)."""
+    x0 = np.array(x0, dtype=float)
+    B, n1 = x0.shape[0], x0.shape[1]
+    n = n1 - 1
+    k = np.zeros(B, dtype=np.int64)
+    g = game.gaps(x0)
+    if model.config.reward_mode == "shaped":
+        phi = _potential(model, x0, k)
+    else:
+        phi = np.zeros((B, n))
+    zeros = np.zeros((B, n))
+    coll = g < model.safe
+    return SimState(
+        x=x0,
+        k=k,
+        u_prev=np.zeros((B, n1)),
+        effort=zeros,
+        terminal=zeros.copy(),
+        collision_cost=zeros.copy(),
+        penalty=zeros.copy(),
+        potential=phi,
+        shaping_offset=-phi,
+        min_gap=g,
+        in_collision=coll,
+        collided=coll.copy(),
+        done=np.zeros(B, dtype=bool),
+    )
+
+
+def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
+    """Advance B platoons by one step of length dt under inputs u_followers (B, N) [m/s^2].
+
+    Pure: ``state`` is not modified. Inputs must already be finite and inside the
+    action bound (the adapters validate and clip).
+    """
+    cfg = model.config
+    dt = cfg.dt
+    B = state.x.shape[0]
+    u = np.empty((B, state.x.shape[1]))
+    u[:, 0] = model.leader_u[np.minimum(state.k, model.n_steps - 1)]
+    u[:, 1:] = u_followers
+    x_new = propagate(state.x, u, model.coeffs)
+    k_new = state.k + 1
+
+    y_old = game.errors(state.x, model.spacing)
+    y_new = game.errors(x_new, model.spacing)
+    step_cost = dt * game.effort_rate(u, cfg.effort)
+    effort = state.effort + step_cost
+    collision_cost = state.collision_cost
+    if cfg.collision_avoidance == "running":
+        c_old = game.collision_term(y_old, model.spacing, model.safe, model.mu, cfg.epsilon)
+        c_new = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
+        run = 0.5 * dt * (c_old + c_new)
+        step_cost = step_cost + run
+        collision_cost = collision_cost + run
+
+    g = game.gaps(x_new)
+    in_coll = g < model.safe
+    entered = in_coll & ~state.in_collision
+    penalty = state.penalty
+    if cfg.collision_penalty > 0:
+        pen = cfg.collision_penalty * entered
+        step_cost = step_cost + pen
+        penalty = penalty + pen
+
+    at_end = k_new >= model.n_steps  # (B,)
+    terminal = state.terminal
+    reward = -step_cost
+    if at_end.any():
+        term_err = np.where(at_end[:, None], game.terminal_error_cost(y_new, model.omega), 0.0)
+        terminal = state.terminal + term_err
+        if cfg.collision_avoidance == "terminal":
+            ca_T = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
+            collision_cost = collision_cost + np.where(at_end[:, None], ca_T, 0.0)
+    if cfg.reward_mode == "shaped":
+        phi = _potential(model, x_new, k_new)
+        reward = reward + phi - state.potential
+    else:
+        phi = state.potential
+        if at_end.any():
+            reward = reward - np.where(at_end[:, None], _terminal_cost(model, y_new), 0.0)
+
+    terminated = in_coll.any(axis=1) if cfg.terminate_on_collision else np.zeros(B, dtype=bool)
+    truncated = at_end & ~terminated
+    new_state = SimState(
+        x=x_new,
+        k=k_new,
+        u_prev=u,
+        effort=effort,
+        terminal=terminal,
+        collision_cost=collision_cost,
+        penalty=penalty,
+        potential=phi,
+        shaping_offset=state.shaping_offset,
+        min_gap=np.minimum(state.min_gap, g),
+        in_collision=in_coll,
+        collided=state.collided | in_coll,
+        done=terminated | truncated,
+    )
+    return StepResult(new_state, reward, terminated, truncated, u)
+
+
+def observe(model: Model, state: SimState) -> NDArray[np.float32]:
+    """Per-follower observations (B, N, OBS_DIM) float32; fields in :data:`OBS_FIELDS`."""
+    x = state.x
+    B, n = x.shape[0], x.shape[1] - 1
+    obs = np.empty((B, n, OBS_DIM), dtype=np.float32)
+    obs[..., 0:3] = game.errors(x, model.spacing)
+    obs[..., 3:6] = game.errors(_free_terminal(model, x, state.k), model.spacing)
+    obs[..., 6] = game.gaps(x) - model.safe
+    obs[..., 7] = (1.0 - state.k / model.n_steps)[:, None]
+    obs[..., 8] = state.u_prev[:, :-1]
+    obs[..., 9:12] = model.obs_static
+    return obs
+
+
+def global_state(model: Model, state: SimState) -> NDArray[np.float32]:
+    """Global state (B, 1 + 4 (N+1)) float32 for centralised critics:
+    [(T - t)/T, then per vehicle 0..N: p_i - p_0 [m], v_i [m/s], a_i [m/s^2],
+    u_i on the previous step [m/s^2]]."""
+    x = state.x
+    B, n1 = x.shape[0], x.shape[1]
+    out = np.empty((B, 1 + 4 * n1), dtype=np.float32)
+    out[:, 0] = 1.0 - state.k / model.n_steps
+    per = np.empty((B, n1, 4))
+    per[..., 0] = x[..., 0] - x[:, :1, 0]
+    per[..., 1:3] = x[..., 1:3]
+    per[..., 3] = state.u_prev
+    out[:, 1:] = per.reshape(B, -1)
+    return out
+
+
+def sample_initial_states(
+    config: PlatoonConfig, rng: np.random.Generator, batch: int, max_tries: int = 1000
+) -> F64:
+    """Draw B initial states (B, N+1, 3) from the config's distribution.
+
+    Mean ``config.x0``; each follower's (p, v, a) gets independent N(0, sigma^2) noise
+    with sigma = ``config.init_noise``; draws where the order is broken or some gap is
+    <= r_i are redrawn (per platoon, vectorised). Deterministic given ``rng``.
+    """
+    x0 = np.broadcast_to(config.x0, (batch,) + config.x0.shape).copy()
+    if not config.random_init:
+        return x0
+    sigma = np.array(config.init_noise)
+    safe = np.array(config.safe_distance)
+    todo = np.arange(batch)
+    for _ in range(max_tries):
+        noise = rng.standard_normal((todo.size, config.n_followers, 3)) * sigma
+        cand = config.x0[None].repeat(todo.size, axis=0)
+        cand[:, 1:, :] += noise
+        ok = np.all(game.gaps(cand) > safe, axis=1)
+        x0[todo[ok]] = cand[ok]
+        todo = todo[~ok]
+        if todo.size == 0:
+            return x0
+    raise RuntimeError(
+        f"could not draw an initial state with every gap > safe_distance in {max_tries} "
+        f"tries (init_noise={config.init_noise}); reduce init_noise"
+    )
