@@ -75,28 +75,45 @@ def expA(tau: ArrayLike, s: ArrayLike) -> F64:
 def psi(tau: float, t: float) -> F64:
     """Psi(t) = int_0^t e^{(t-s)A} B B^T e^{(t-s)A^T} ds of eq. (Psi), (3, 3).
 
-    Van Loan's method: expm([[A, B B^T], [0, -A^T]] t) = [[F11, F12], [0, F22]] with
-    F11 = e^{tA} and F12 = int_0^t e^{(t-s)A} B B^T e^{-sA^T} ds, so Psi(t) = F12 F11^T
-    (symmetrised to remove rounding asymmetry).
+    See :func:`cross_gramian` (Van Loan's method with doubling); symmetrised.
     """
-    return cross_gramian(tau, tau, t)
+    P = cross_gramian(tau, tau, t)
+    return 0.5 * (P + P.T)
 
 
-def cross_gramian(tau_a: float, tau_b: float, t: float) -> F64:
-    """int_0^t e^{(t-s)A_a} B_a B_b^T e^{(t-s)A_b^T} ds, (3, 3), by Van Loan's method.
-
-    Equals :func:`psi` when tau_a == tau_b; needed for heterogeneous platoons.
-    """
-    Aa, Ba = continuous_matrices(tau_a)
-    Ab, Bb = continuous_matrices(tau_b)
+def _van_loan(Aa: F64, Ba: F64, Ab: F64, Bb: F64, h: float) -> F64:
+    """Van Loan: expm([[A_a, B_a B_b^T], [0, -A_b^T]] h) = [[F11, F12], [0, F22]] with
+    F12 = int_0^h e^{(h-s)A_a} B_a B_b^T e^{-s A_b^T} ds, so the gramian is F12 e^{h A_b^T}."""
     M = np.zeros((6, 6))
     M[:3, :3] = Aa
     M[:3, 3:] = np.outer(Ba, Bb)
     M[3:, 3:] = -Ab.T
-    E = scipy.linalg.expm(M * t)
-    # F12 e^{t A_b^T}: e^{t A_b^T} is the inverse of F22 = e^{-t A_b^T}.
-    out: F64 = E[:3, 3:] @ scipy.linalg.expm(Ab * t).T
-    return 0.5 * (out + out.T) if tau_a == tau_b else out
+    E = scipy.linalg.expm(M * h)
+    out: F64 = E[:3, 3:] @ scipy.linalg.expm(Ab * h).T
+    return out
+
+
+def cross_gramian(tau_a: float, tau_b: float, t: float) -> F64:
+    """int_0^t e^{(t-s)A_a} B_a B_b^T e^{(t-s)A_b^T} ds, (3, 3).
+
+    Equals Psi(t) of eq. (Psi) when tau_a == tau_b; the cross term is needed for
+    heterogeneous platoons. Van Loan's block exponential loses accuracy when t/tau is
+    large (e^{-tA^T} grows like e^{t/tau}), so it is applied on a short interval
+    h = t / 2^n <= min(tau) / 2 and doubled n times with the exact identity
+    ``W(2h) = e^{hA_a} W(h) e^{hA_b^T} + W(h)``.
+    """
+    Aa, Ba = continuous_matrices(tau_a)
+    Ab, Bb = continuous_matrices(tau_b)
+    if t == 0:
+        return np.zeros((3, 3))
+    n = max(0, int(np.ceil(np.log2(max(t / (0.5 * min(tau_a, tau_b)), 1.0)))))
+    h = t / 2**n
+    W = _van_loan(Aa, Ba, Ab, Bb, h)
+    Ea, Eb = expA(tau_a, h), expA(tau_b, h)
+    for _ in range(n):
+        W = Ea @ W @ Eb.T + W
+        Ea, Eb = Ea @ Ea, Eb @ Eb
+    return W
 
 
 class StepCoefficients(NamedTuple):
