@@ -57,7 +57,7 @@ def _per_follower(name: str, value: Any, n: int) -> tuple[float, ...]:
                 f"got shape {np.shape(value)}: {value!r}"
             )
     try:
-        out = tuple(float(v) for v in values)
+        out = tuple(float(v) for v in values)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be numeric, got {value!r}") from exc
     for i, v in enumerate(out):

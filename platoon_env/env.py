@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -114,7 +115,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
     or ``"human"``.
     """
 
-    metadata = {
+    metadata: dict[str, Any] = {
         "name": "platoon_v0",
         "render_modes": ["human", "rgb_array"],
         "render_fps": 20,
@@ -172,7 +173,12 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         options = dict(options or {})
         unknown = set(options) - {"initial_state"}
         if unknown:
-            raise KeyError(f"unknown reset options {sorted(unknown)}; known: ['initial_state']")
+            # PettingZoo's parallel_api_test passes arbitrary options, so unknown keys are
+            # ignored (as Gymnasium envs do) -- but never silently.
+            warnings.warn(
+                f"ignoring unknown reset options {sorted(unknown)}; known: ['initial_state']",
+                stacklevel=2,
+            )
         if "initial_state" in options:
             x0 = self.config.replace(initial_state=options["initial_state"],
                                      init_noise=(0.0, 0.0, 0.0)).x0[None]
@@ -223,7 +229,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         keys = set(actions)
         expected = set(self.possible_agents)
         if keys != expected:
-            missing = sorted(expected - keys, key=self._index.get)
+            missing = sorted(expected - keys, key=lambda a: self._index[a])
             unknown = sorted(map(str, keys - expected))
             raise KeyError(
                 f"actions must have exactly one entry per agent {self.possible_agents}; "

@@ -71,7 +71,7 @@ class Model:
 
 
 def make_model(config: PlatoonConfig) -> Model:
-    tau = np.array((config.leader_tau, *config.tau))
+    tau = np.concatenate([[config.leader_tau], np.asarray(config.tau, dtype=float)])
     K = config.n_steps
     la = np.zeros(K) if config.leader_accel is None else np.array(config.leader_accel)
     to_go = config.horizon - config.dt * np.arange(K + 1)
@@ -235,7 +235,10 @@ def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
         if at_end.any():
             reward = reward - np.where(at_end[:, None], _terminal_cost(model, y_new), 0.0)
 
-    terminated = in_coll.any(axis=1) if cfg.terminate_on_collision else np.zeros(B, dtype=bool)
+    if cfg.terminate_on_collision:
+        terminated: NDArray[np.bool_] = np.asarray(in_coll.any(axis=1))
+    else:
+        terminated = np.zeros(B, dtype=bool)
     truncated = at_end & ~terminated
     new_state = SimState(
         x=x_new,

@@ -1,0 +1,28 @@
+# Two entry points, each doing its own set-up in a virtual environment (.venv):
+#   make reproduce   -- the main job on the built-in paper example (writes out/)
+#   make test        -- the test suite
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PYTHON ?= python3
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	# CPU build of torch first, pinned, so that the rl extra does not pull a CUDA build
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[rl,dev]'
+	touch $@
+
+install: $(VENV)/.installed
+
+reproduce: $(VENV)/.installed
+	$(VENV)/bin/platoon-env reproduce --out out
+
+test: $(VENV)/.installed
+	$(PY) -m pytest -n 2 tests
+
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check platoon_env baselines scripts tests
+	$(VENV)/bin/mypy
+
+.PHONY: install reproduce test lint

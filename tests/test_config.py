@@ -1,0 +1,97 @@
+"""PlatoonConfig validation: every invalid field raises a ValueError naming it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from platoon_env.config import (
+    PAPER_INITIAL_STATE,
+    PlatoonConfig,
+    make_config,
+    paper_example,
+    paper_random,
+)
+
+
+def test_paper_example_has_every_number_of_section_v() -> None:
+    c = paper_example()
+    assert c.n_followers == 4
+    assert c.tau == (0.5,) * 4 and c.leader_tau == 0.5
+    assert c.spacing == (2.0,) * 4 and c.safe_distance == (1.0,) * 4
+    assert c.omega == (6.0, 3.0, 8.0, 5.0)
+    assert c.mu == (12.0, 10.0, 1.0, 5.0)
+    assert c.horizon == 10.0
+    np.testing.assert_array_equal(c.x0, np.array(PAPER_INITIAL_STATE))
+    assert c.n_steps == 1000
+    assert c.effort == "absolute" and c.collision_avoidance == "off"
+
+
+def test_broadcast_and_round_trip() -> None:
+    c = PlatoonConfig(n_followers=3, tau=0.4, omega=[1, 2, 3])
+    assert c.tau == (0.4, 0.4, 0.4) and c.omega == (1.0, 2.0, 3.0)
+    d = json.loads(json.dumps(c.to_dict()))
+    assert PlatoonConfig(**d) == c
+    assert hash(c) == hash(PlatoonConfig(**d))
+    with pytest.raises(AttributeError):
+        c.n_followers = 2  # type: ignore[misc]
+
+
+def test_presets() -> None:
+    assert make_config("paper_random").random_init
+    assert paper_random().dt == 0.1
+    with pytest.raises(ValueError, match="unknown scenario"):
+        make_config("nope")
+
+
+BAD = [
+    ({"n_followers": 0}, "n_followers"),
+    ({"n_followers": 2.5}, "n_followers"),
+    ({"tau": 0.0}, r"tau\[0\]"),
+    ({"tau": [0.5, 0.5, -1.0, 0.5]}, r"tau\[2\] \(vehicle 3\)"),
+    ({"tau": [0.5, 0.5]}, "tau must be a scalar or a sequence of length"),
+    ({"leader_tau": 0.0}, "leader_tau"),
+    ({"omega": 0.0}, r"omega\[0\]"),
+    ({"omega": [1, 2, float("nan"), 4]}, r"omega\[2\].*finite"),
+    ({"mu": -1.0}, r"mu\[0\]"),
+    ({"epsilon": 0.0}, "epsilon"),
+    ({"epsilon": float("nan")}, "epsilon must be finite"),
+    ({"horizon": -1.0}, "horizon"),
+    ({"dt": 0.3}, "dt must divide horizon"),
+    ({"dt": float("inf")}, "dt must be finite"),
+    ({"u_max": 0.0}, "u_max"),
+    ({"spacing": 0.0}, r"spacing\[0\]"),
+    ({"safe_distance": 2.0}, r"safe_distance\[0\].*< spacing"),
+    ({"safe_distance": -0.1}, r"safe_distance\[0\]"),
+    ({"effort": "quadratic"}, "effort must be one of"),
+    ({"collision_avoidance": "on"}, "collision_avoidance must be one of"),
+    ({"reward_mode": "dense"}, "reward_mode must be one of"),
+    ({"action_scale": "unit"}, "action_scale must be one of"),
+    ({"terminate_on_collision": "yes"}, "terminate_on_collision"),
+    ({"init_noise": (1.0, -1.0, 0.0)}, "init_noise"),
+    ({"init_noise": (1.0, 0.0)}, "init_noise"),
+    ({"leader_accel": [0.0] * 10}, "leader_accel must have one entry per env step"),
+    ({"collision_penalty": -1.0}, "collision_penalty"),
+    ({"initial_state": np.zeros((4, 3))}, r"initial_state must have shape \(n_followers \+ 1, 3\)"),
+    (
+        {"initial_state": [[0, 2, 0], [-3, 2, 0], [-2, 2, 0], [-9, 2, 0], [-12, 2, 0]]},
+        r"strictly ordered.*p_1 > p_2",
+    ),
+    (
+        {"initial_state": [[0, 2, 0], [-3, 2, 0], [-6, np.nan, 0], [-9, 2, 0], [-12, 2, 0]]},
+        r"initial_state\[2\].*finite",
+    ),
+]
+
+
+@pytest.mark.parametrize(("change", "match"), BAD)
+def test_invalid_fields_raise_naming_the_field(change: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        paper_example(**change)
+
+
+def test_leader_accel_length_and_values() -> None:
+    c = paper_example(dt=0.1, leader_accel=[0.0] * 100)
+    assert len(c.leader_accel) == 100  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"leader_accel\[3\] must be finite"):
+        paper_example(dt=0.1, leader_accel=[0.0] * 3 + [np.inf] + [0.0] * 96)

@@ -1,0 +1,318 @@
+"""The ParallelEnv: upstream API checkers, determinism, returns = -PI, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+from hypothesis import HealthCheck, given, settings
+from pettingzoo.test import api_test, parallel_api_test
+from pettingzoo.utils.conversions import parallel_to_aec
+
+import platoon_env
+from platoon_env import PlatoonParallelEnv, game, paper_example, paper_random, parallel_env
+from platoon_env.dynamics import continuous_matrices
+
+from .helpers import configs, rollout
+
+
+def small_random() -> PlatoonParallelEnv:
+    return parallel_env(paper_random(horizon=3.0))
+
+
+def test_parallel_api_test() -> None:
+    parallel_api_test(small_random(), num_cycles=100)
+    parallel_api_test(parallel_env(paper_example(dt=0.1, collision_avoidance="running",
+                                                 reward_mode="shaped")), num_cycles=200)
+
+
+def test_aec_api_test() -> None:
+    api_test(parallel_to_aec(small_random()), num_cycles=100)
+    api_test(platoon_env.env(paper_example(dt=0.1)), num_cycles=200)
+
+
+def test_pettingzoo_registry() -> None:
+    import pettingzoo
+
+    par = pettingzoo.make("parallel", "platoon_env/platoon-v0")
+    assert isinstance(par, PlatoonParallelEnv)
+    assert par.metadata["name"] == "platoon_v0"
+    aec = pettingzoo.make("aec", "platoon_env/platoon-v0")
+    aec.reset(seed=0)
+    assert aec.agent_selection == "vehicle_1"
+
+
+def test_agents_named_after_paper_index_and_spaces_cached() -> None:
+    env = parallel_env()
+    assert env.possible_agents == ["vehicle_1", "vehicle_2", "vehicle_3", "vehicle_4"]
+    for a in env.possible_agents:
+        assert env.observation_space(a) is env.observation_space(a)
+        assert env.action_space(a) is env.action_space(a)
+        assert env.action_space(a).dtype == np.float32
+        assert env.action_space(a).high[0] == env.config.u_max
+
+
+def _episode(env: PlatoonParallelEnv, seed: int, steps: int = 30) -> list[np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(123)
+    out = [np.stack(list(obs.values()))]
+    for _ in range(steps):
+        act = {a: rng.uniform(-1, 1, 1).astype(np.float32) for a in env.agents}
+        obs, rew, *_ = env.step(act)
+        out.append(np.stack(list(obs.values())))
+        out.append(np.array(list(rew.values())))
+    return out
+
+
+def test_multistep_determinism_and_seed_dependence() -> None:
+    a, b = small_random(), small_random()
+    ea, eb = _episode(a, 7), _episode(b, 7)
+    for x, y in zip(ea, eb, strict=True):
+        np.testing.assert_array_equal(x, y)
+    ec = _episode(b, 8)
+    assert not np.array_equal(ea[0], ec[0])
+    # reset without seed continues the generator: a new, different draw
+    o1, _ = a.reset(seed=3)
+    o2, _ = a.reset()
+    assert not np.array_equal(o1["vehicle_1"], o2["vehicle_1"])
+    # a deterministic scenario ignores the seed
+    p = parallel_env()
+    np.testing.assert_array_equal(p.reset(seed=1)[0]["vehicle_2"], p.reset(seed=2)[0]["vehicle_2"])
+
+
+def test_observations_float32_and_in_space() -> None:
+    env = small_random()
+    for o in (o for o in _episode(env, 0, steps=29) if o.ndim == 2):
+        assert o.dtype == np.float32
+        for row in o:
+            assert env.observation_space("vehicle_1").contains(row)
+    s = env.state()
+    assert s.dtype == np.float32 and env.state_space.contains(s)
+
+
+def test_observation_fields() -> None:
+    env = parallel_env()
+    obs, _ = env.reset()
+    x = env.config.x0
+    o = obs["vehicle_2"]
+    y = x[1] - x[2] - np.array([2.0, 0, 0])
+    np.testing.assert_allclose(o[0:3], y, rtol=1e-6)
+    A, _ = continuous_matrices(0.5)
+    np.testing.assert_allclose(o[3:6], scipy.linalg.expm(10 * A) @ y, rtol=1e-5)
+    assert o[6] == pytest.approx(x[1, 0] - x[2, 0] - 1.0)
+    assert o[7] == 1.0 and o[8] == 0.0
+    np.testing.assert_allclose(o[9:12], [3.0, 10.0, 0.5])
+
+
+def test_return_equals_minus_pi_on_paper_example() -> None:
+    cfg = paper_example(dt=0.05)
+    rng = np.random.default_rng(0)
+    acts = rng.normal(0, 2, size=(cfg.n_steps, 4)).astype(np.float32).astype(float)
+    rec = rollout(parallel_env(cfg), acts)
+    pi = game.performance_index(rec["states"], rec["u"], dt=cfg.dt, spacing=cfg.spacing,
+                                safe=cfg.safe_distance, omega=cfg.omega, mu=cfg.mu,
+                                epsilon=cfg.epsilon)
+    np.testing.assert_allclose(rec["returns"], -pi["total"], rtol=1e-9)
+    np.testing.assert_allclose([rec["infos"][a]["pi"] for a in rec["infos"]], pi["total"],
+                               rtol=1e-12)
+    # effort integral of a piecewise-constant input is exact: dt * sum u^2
+    np.testing.assert_allclose(pi["effort"], cfg.dt * (acts**2).sum(0), rtol=1e-12)
+    assert all(rec["trunc"].values()) and not any(rec["term"].values())
+
+
+def _independent_trajectory(cfg, u):  # type: ignore[no-untyped-def]
+    """ZOH by scipy.linalg.expm of the augmented matrix, vehicle by vehicle."""
+    taus = (cfg.leader_tau, *cfg.tau)
+    x = np.array(cfg.x0)
+    out = [x.copy()]
+    mats = []
+    for tau in taus:
+        A, B = continuous_matrices(tau)
+        M = np.zeros((4, 4))
+        M[:3, :3], M[:3, 3] = A * cfg.dt, B * cfg.dt
+        E = scipy.linalg.expm(M)
+        mats.append((E[:3, :3], E[:3, 3]))
+    for k in range(u.shape[0]):
+        x = np.stack([Ad @ x[i] + Bd * u[k, i] for i, (Ad, Bd) in enumerate(mats)])
+        out.append(x)
+    return np.array(out)
+
+
+@given(cfg=configs())
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_return_equals_minus_pi_property(cfg) -> None:  # type: ignore[no-untyped-def]
+    """Over random valid configs (all effort/CA/reward modes, heterogeneous tau, leader
+    inputs): return = -J_i (shaped: -J_i + offset), J_i from the recorded trajectory,
+    and the trajectory equals an independent expm-based ZOH integration."""
+    env = parallel_env(cfg)
+    rng = np.random.default_rng(0)
+    bound = 1.0 if cfg.action_scale == "normalized" else cfg.u_max
+    acts = rng.uniform(-bound, bound, size=(cfg.n_steps, cfg.n_followers))
+    rec = rollout(env, acts)
+    np.testing.assert_allclose(rec["states"], _independent_trajectory(cfg, rec["u"]),
+                               rtol=1e-9, atol=1e-9)
+    pi = game.performance_index(
+        rec["states"], rec["u"], dt=cfg.dt, spacing=cfg.spacing, safe=cfg.safe_distance,
+        omega=cfg.omega, mu=cfg.mu, epsilon=cfg.epsilon, effort=cfg.effort,
+        collision_avoidance=cfg.collision_avoidance)
+    offset = np.array([rec["infos"][a]["shaping_offset"] for a in env.possible_agents])
+    if cfg.reward_mode == "terminal":
+        np.testing.assert_array_equal(offset, 0.0)
+    else:
+        # the documented constant: omega |y_hat_0|^2 (+ terminal CA term) with
+        # y_hat_0 = e^{T A_{i-1}} x_{i-1}(0) - e^{T A_i} x_i(0) - d_hat_i
+        taus = (cfg.leader_tau, *cfg.tau)
+        free = np.stack([scipy.linalg.expm(cfg.horizon * continuous_matrices(t)[0]) @ x
+                         for t, x in zip(taus, cfg.x0, strict=True)])
+        yhat = game.errors(free, cfg.spacing)
+        ref = game.terminal_error_cost(yhat, cfg.omega)
+        if cfg.collision_avoidance == "terminal":
+            ref = ref + game.collision_term(yhat, cfg.spacing, cfg.safe_distance, cfg.mu,
+                                            cfg.epsilon)
+        np.testing.assert_allclose(offset, ref, rtol=1e-9, atol=1e-12)
+    scale = np.maximum(np.abs(pi["total"]), 1.0)
+    np.testing.assert_allclose((rec["returns"] - offset + pi["total"]) / scale, 0.0, atol=1e-9)
+
+
+def test_shaping_offset_depends_on_initial_state_only() -> None:
+    cfg = paper_example(dt=0.1, reward_mode="shaped", collision_avoidance="terminal")
+    rng = np.random.default_rng(1)
+    r1 = rollout(parallel_env(cfg), rng.normal(size=(100, 4)))
+    r2 = rollout(parallel_env(cfg), np.zeros((100, 4)))
+    o1 = [r1["infos"][a]["shaping_offset"] for a in r1["infos"]]
+    o2 = [r2["infos"][a]["shaping_offset"] for a in r2["infos"]]
+    np.testing.assert_array_equal(o1, o2)
+    # with zero input the free-response prediction is exact: every shaped reward is 0
+    env = parallel_env(cfg)
+    env.reset()
+    for _ in range(5):
+        _, rew, *_ = env.step({a: np.zeros(1, np.float32) for a in env.agents})
+        np.testing.assert_allclose(list(rew.values()), 0.0, atol=1e-9)
+
+
+def test_shaped_reward_is_dense() -> None:
+    cfg = paper_example(dt=0.1, reward_mode="shaped")
+    env = parallel_env(cfg)
+    env.reset()
+    _, rew, *_ = env.step({a: np.ones(1, np.float32) for a in env.agents})
+    assert all(abs(r) > 1e-3 for r in rew.values())
+
+
+# ------------------------------------------------------------------ bad input
+def _snapshot(env: PlatoonParallelEnv) -> list[np.ndarray]:
+    return [np.array(f, copy=True) for f in env.sim_state]
+
+
+def _assert_unchanged(env: PlatoonParallelEnv, snap: list[np.ndarray]) -> None:
+    for a, b in zip(_snapshot(env), snap, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_actions_raise_and_leave_state_unchanged() -> None:
+    env = parallel_env(paper_example(dt=0.1))
+    env.reset(seed=0)
+    env.step({a: np.zeros(1, np.float32) for a in env.agents})
+    snap = _snapshot(env)
+    good = {a: np.zeros(1, np.float32) for a in env.agents}
+    with pytest.raises(ValueError, match="vehicle_3"):
+        env.step({**good, "vehicle_3": np.array([np.nan], np.float32)})
+    _assert_unchanged(env, snap)
+    with pytest.raises(ValueError, match="vehicle_2"):
+        env.step({**good, "vehicle_2": np.array([np.inf], np.float32)})
+    with pytest.raises(ValueError, match=r"vehicle_1 must have shape \(1,\)"):
+        env.step({**good, "vehicle_1": np.zeros(2)})
+    with pytest.raises(ValueError, match="vehicle_4 is not numeric"):
+        env.step({**good, "vehicle_4": "fast"})
+    missing = dict(good)
+    del missing["vehicle_2"]
+    with pytest.raises(KeyError, match=r"missing \['vehicle_2'\]") as exc:
+        env.step(missing)
+    assert "vehicle_1" in str(exc.value) and "vehicle_4" in str(exc.value)
+    with pytest.raises(KeyError, match=r"unknown \['vehicle_9'\]"):
+        env.step({**good, "vehicle_9": np.zeros(1)})
+    _assert_unchanged(env, snap)
+    assert env.agents == env.possible_agents
+
+
+def test_out_of_range_actions_clipped_and_reported() -> None:
+    env = parallel_env(paper_example(dt=0.1))
+    env.reset()
+    act = {a: np.zeros(1, np.float32) for a in env.agents}
+    act["vehicle_2"] = np.array([1e3], np.float32)
+    _, _, _, _, infos = env.step(act)
+    assert infos["vehicle_2"]["clipped"] and not infos["vehicle_1"]["clipped"]
+    assert infos["vehicle_2"]["u"] == env.config.u_max
+    _, _, _, _, infos = env.step({a: np.zeros(1, np.float32) for a in env.agents})
+    assert not infos["vehicle_2"]["clipped"]
+
+
+def test_normalized_action_scale() -> None:
+    env = parallel_env(paper_example(dt=0.1, action_scale="normalized", u_max=4.0))
+    assert env.action_space("vehicle_1").high[0] == 1.0
+    env.reset()
+    _, _, _, _, infos = env.step({a: np.full(1, 0.5, np.float32) for a in env.agents})
+    assert infos["vehicle_1"]["u"] == 2.0
+    _, _, _, _, infos = env.step({a: np.full(1, -3.0, np.float32) for a in env.agents})
+    assert infos["vehicle_1"]["u"] == -4.0 and infos["vehicle_1"]["clipped"]
+
+
+def test_step_before_reset_and_after_end() -> None:
+    env = parallel_env(paper_example(dt=1.0))
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step({})
+    env.reset()
+    for _ in range(10):
+        env.step({a: np.zeros(1, np.float32) for a in env.possible_agents})
+    assert env.agents == []
+    with pytest.raises(RuntimeError, match="episode ended"):
+        env.step({a: np.zeros(1, np.float32) for a in env.possible_agents})
+
+
+def test_collisions_recorded_or_terminate() -> None:
+    # the paper's zero-input rollout: vehicle 1 closes on the leader (gap 5 m, +0.5 m/s,
+    # +1 m/s^2 relative acceleration decaying) -- a collision with r = 1
+    cfg = paper_example(dt=0.1)
+    rec = rollout(parallel_env(cfg), np.zeros((100, 4)))
+    assert rec["infos"]["vehicle_1"]["collided"]
+    assert rec["infos"]["vehicle_1"]["min_gap"] < 1.0
+    gaps = rec["states"][:, :-1, 0] - rec["states"][:, 1:, 0]
+    np.testing.assert_allclose([rec["infos"][a]["min_gap"] for a in rec["infos"]], gaps.min(0))
+    assert rec["states"].shape[0] == 101
+    env = parallel_env(cfg.replace(terminate_on_collision=True, collision_penalty=7.0))
+    rec2 = rollout(env, np.zeros((100, 4)))
+    k = rec2["states"].shape[0] - 1
+    assert k < 100 and all(rec2["term"].values()) and not any(rec2["trunc"].values())
+    first = int(np.argmax((gaps < 1.0).any(axis=1)))
+    assert k == first
+    assert rec2["infos"]["vehicle_1"]["penalty"] == 7.0
+    assert env.agents == []
+
+
+def test_reset_initial_state_option() -> None:
+    env = parallel_env(paper_random())
+    x0 = np.array(paper_example().x0)
+    x0[0, 1] = 3.0
+    env.reset(options={"initial_state": x0})
+    np.testing.assert_array_equal(env.sim_state.x[0], x0)
+    with pytest.raises(ValueError, match="strictly ordered"):
+        env.reset(options={"initial_state": x0[::-1]})
+    with pytest.warns(UserWarning, match="unknown reset options"):
+        env.reset(options={"x0": x0})
+
+
+def test_render_rgb_array_and_human() -> None:
+    env = parallel_env(paper_example(dt=0.1), render_mode="rgb_array")
+    env.reset()
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 0
+    import matplotlib
+
+    matplotlib.use("Agg")
+    h = parallel_env(paper_example(dt=0.1), render_mode="human")
+    h.reset()
+    assert h.render() is None
+    h.step({a: np.zeros(1, np.float32) for a in h.agents})
+    h.close()
+    with pytest.raises(ValueError, match="render_mode"):
+        parallel_env(render_mode="ascii")
