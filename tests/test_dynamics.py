@@ -85,7 +85,8 @@ def test_cross_gramian_heterogeneous_quadrature() -> None:
     Ab, Bb = dynamics.continuous_matrices(tb)
 
     def integrand(s: float) -> np.ndarray:
-        return scipy.linalg.expm((t - s) * Aa) @ np.outer(Ba, Bb) @ scipy.linalg.expm((t - s) * Ab).T
+        Ea, Eb = scipy.linalg.expm((t - s) * Aa), scipy.linalg.expm((t - s) * Ab)
+        return Ea @ np.outer(Ba, Bb) @ Eb.T
 
     ref = scipy.integrate.quad_vec(integrand, 0, t, epsabs=1e-14, epsrel=1e-12)[0]
     np.testing.assert_allclose(dynamics.cross_gramian(ta, tb, t), ref, rtol=1e-9, atol=1e-12)
