@@ -367,10 +367,24 @@ def paper_random(**overrides: Any) -> PlatoonConfig:
 PRESETS = {"paper_example": paper_example, "paper_random": paper_random}
 
 
-def make_config(name: str, **overrides: Any) -> PlatoonConfig:
-    """A preset by name (see :data:`PRESETS`), with field overrides."""
+def all_presets() -> dict[str, Any]:
+    """Every named scenario: :data:`PRESETS` plus the scenario library
+    (``platoon_env.scenarios.SCENARIOS``, name -> factory taking field overrides)."""
+    out: dict[str, Any] = dict(PRESETS)
     try:
-        factory = PRESETS[name]
+        from platoon_env.scenarios import SCENARIOS
+    except ImportError:  # the scenario library is optional
+        return out
+    out.update(SCENARIOS)
+    return out
+
+
+def make_config(name: str, **overrides: Any) -> PlatoonConfig:
+    """A named scenario (see :func:`all_presets`), with field overrides."""
+    presets = all_presets()
+    try:
+        factory = presets[name]
     except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; known: {sorted(PRESETS)}") from None
-    return factory(**overrides)
+        raise ValueError(f"unknown scenario {name!r}; known: {sorted(presets)}") from None
+    cfg: PlatoonConfig = factory(**overrides)
+    return cfg
