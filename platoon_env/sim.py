@@ -78,7 +78,7 @@ def make_model(config: PlatoonConfig) -> Model:
     to_go[-1] = 0.0
     E = expA(tau[None, :], to_go[:, None])  # (K+1, N+1, 3, 3)
     free = np.stack([E[..., 0, 2], E[..., 1, 2], E[..., 2, 2]], axis=1)
-    # entries (0,1) = s and (0,0) = (1,1) = 1 are applied in _free_terminal
+    # entries (0,1) = s and (0,0) = (1,1) = 1 are applied in _free_errors
     omega = np.array(config.omega)
     mu = np.array(config.mu)
     model = Model(
@@ -125,16 +125,21 @@ class StepResult(NamedTuple):
     u: F64  # (B, N+1) applied inputs (leader first)
 
 
-def _free_terminal(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
-    """x^free(T) = e^{(T - t_k) A} x for each vehicle: (B, N+1, 3)."""
+def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
+    """yhat_i = e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i: the error at T
+    if no vehicle applied any more input, (B, N, 3). Component-wise, using
+    e^{sA} = [[1, s, c0], [0, 1, c1], [0, 0, c2]] per vehicle (see ``dynamics.expA``)."""
     c = model.free_coeffs[k]  # (B, 3, N+1)
     s = model.config.horizon - model.config.dt * k  # (B,)
     s = np.where(k >= model.n_steps, 0.0, s)[:, None]
-    p, v, a = x[..., 0], x[..., 1], x[..., 2]
-    out = np.empty_like(x)
-    out[..., 0] = p + s * v + c[:, 0] * a
-    out[..., 1] = v + c[:, 1] * a
-    out[..., 2] = c[:, 2] * a
+    a = x[..., 2]
+    ca = c * a[:, None, :]  # (B, 3, N+1): c0 a, c1 a, c2 a per vehicle
+    dca = ca[..., :-1] - ca[..., 1:]  # (B, 3, N)
+    y = x[..., :-1, :] - x[..., 1:, :]  # (B, N, 3)
+    out = np.empty_like(y)
+    out[..., 0] = y[..., 0] - model.spacing + s * y[..., 1] + dca[:, 0]
+    out[..., 1] = y[..., 1] + dca[:, 1]
+    out[..., 2] = dca[:, 2]
     return out
 
 
@@ -148,8 +153,7 @@ def _terminal_cost(model: Model, y: F64) -> F64:
 
 
 def _potential(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
-    yhat = game.errors(_free_terminal(model, x, k), model.spacing)
-    return -_terminal_cost(model, yhat)
+    return -_terminal_cost(model, _free_errors(model, x, k))
 
 
 def init(model: Model, x0: F64) -> SimState:
@@ -264,7 +268,7 @@ def observe(model: Model, state: SimState) -> NDArray[np.float32]:
     B, n = x.shape[0], x.shape[1] - 1
     obs = np.empty((B, n, OBS_DIM), dtype=np.float32)
     obs[..., 0:3] = game.errors(x, model.spacing)
-    obs[..., 3:6] = game.errors(_free_terminal(model, x, state.k), model.spacing)
+    obs[..., 3:6] = _free_errors(model, x, state.k)
     obs[..., 6] = game.gaps(x) - model.safe
     obs[..., 7] = (1.0 - state.k / model.n_steps)[:, None]
     obs[..., 8] = state.u_prev[:, :-1]
