@@ -53,6 +53,8 @@ def _register() -> None:
             gymnasium.register(
                 id=gid,
                 entry_point="platoon_env.gym_env:CentralizedPlatoonEnv",
+                # gym.make_vec(gid, num_envs=B): B platoons on the batched core
+                vector_entry_point="platoon_env.vector:vector_env",
                 kwargs={"scenario": scenario},
                 disable_env_checker=False,
             )
