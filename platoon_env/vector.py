@@ -163,6 +163,18 @@ def _check_initial_states(config: PlatoonConfig, x0: Any, n_b: int) -> F64:
     return arr
 
 
+def _put_rows(state: sim.SimState, rows: NDArray[np.intp], fresh: sim.SimState) -> sim.SimState:
+    """``state`` with the platoons ``rows`` replaced by ``fresh`` (leading axis len(rows)).
+    Copy-on-write: the core may carry arrays over from one state to the next, so an
+    array of an earlier state is never written to."""
+    fields: list[Any] = []
+    for old, new in zip(state, fresh, strict=True):
+        arr = old.copy()
+        arr[rows] = new
+        fields.append(arr)
+    return sim.SimState._make(fields)
+
+
 class PlatoonBatch:
     """B platoons on the core, one random generator per platoon: the engine that both
     vector envs drive (a plain class, no RL API).
@@ -230,20 +242,27 @@ class PlatoonBatch:
                 raise RuntimeError("reset a subset of platoons before resetting them all")
             self.state = new
             return
-        # Copy-on-write: never mutate arrays that an earlier state may still share.
-        fields = []
-        for old, fresh in zip(self.state, new, strict=True):
-            arr = old.copy()
-            arr[rows] = fresh
-            fields.append(arr)
-        self.state = sim.SimState(*fields)
+        self.state = _put_rows(self.state, rows, new)
 
-    def step(self, u: F64) -> sim.StepResult:
-        """One core step of every platoon under inputs u (B, N) [m/s^2]."""
+    def step(self, u: F64, rows: NDArray[np.intp] | None = None) -> sim.StepResult:
+        """One core step of every platoon (or of the platoons ``rows`` only; the others
+        keep their state, reward 0, flags False) under inputs u (B, N) [m/s^2]."""
         assert self.state is not None
-        result = sim.step(self.model, self.state, u)
-        self.state = result.state
-        return result
+        if rows is None:
+            result = sim.step(self.model, self.state, u)
+            self.state = result.state
+            return result
+        res = sim.step(self.model, sim.SimState._make(f[rows] for f in self.state), u[rows])
+        self.state = _put_rows(self.state, rows, res.state)
+        B = self.num_platoons
+        reward = np.zeros((B, self.config.n_followers))
+        reward[rows] = res.reward
+        terminated = np.zeros(B, dtype=bool)
+        terminated[rows] = res.terminated
+        truncated = np.zeros(B, dtype=bool)
+        truncated[rows] = res.truncated
+        u_all = self.state.u_prev.copy()
+        return sim.StepResult(self.state, reward, terminated, truncated, u_all)
 
     def observe(self) -> F32:
         """(B, N, 12) float32 per-follower observations."""
@@ -404,12 +423,10 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
                 reward = np.zeros(B)
                 terminated = np.zeros(B, dtype=bool)
                 truncated = np.zeros(B, dtype=bool)
-            else:
-                result = self.batch.step(u)
+            else:  # step the others (a platoon that ended is never stepped again)
+                result = self.batch.step(u, np.flatnonzero(~ended))
                 reward = np.cumsum(result.reward, axis=1)[:, -1]
-                reward[rows] = 0.0
-                terminated = result.terminated & ~ended
-                truncated = result.truncated & ~ended
+                terminated, truncated = result.terminated, result.truncated
             self.batch.reset(rows)
             self._clipped[rows] = False
         self._autoreset = terminated | truncated

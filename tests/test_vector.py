@@ -1,0 +1,375 @@
+"""The batched envs of platoon_env.vector against independent references.
+
+References: B independent ``PlatoonParallelEnv``s (per-vehicle view) and Gymnasium's own
+``SyncVectorEnv`` over ``CentralizedPlatoonEnv`` (``gym.make_vec(..., "sync")``), which
+defines the next-step autoreset and dict-of-arrays infos that ``PlatoonVectorEnv`` must
+reproduce. Equality is exact (``np.array_equal`` / ``data_equivalence(exact=True)``):
+every platoon of a batch goes through the same elementwise core operations as a batch of
+one, and the centralised reward is summed in vehicle order like Python's ``sum``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+from gymnasium.utils.passive_env_checker import check_obs
+from gymnasium.vector import AutoresetMode
+
+import platoon_env  # noqa: F401  (registers the ids)
+from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_random
+from platoon_env.vector import PlatoonBatch, PlatoonVectorEnv, sample_initial_states_per_platoon
+
+SEED = 7
+
+#: Scenarios covering each reward path; "crashy" collides under random actions so that
+#: platoons end at different steps (partial autoresets, terminations, not truncations).
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "paper_random": {},
+    "shaped_running": dict(reward_mode="shaped", collision_avoidance="running",
+                           effort="relative", collision_penalty=2.0),
+    "crashy": dict(terminate_on_collision=True, collision_avoidance="terminal",
+                   reward_mode="shaped", init_noise=(0.8, 1.0, 0.5)),
+}
+
+
+def _config(name: str, **extra: Any) -> PlatoonConfig:
+    return paper_random(action_scale="normalized", horizon=2.0, **SCENARIOS[name], **extra)
+
+
+def _actions(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    # beyond the [-1, 1] box now and then, to exercise clipping
+    return rng.uniform(-1.3, 1.3, shape).astype(np.float32)
+
+
+# ---------------------------------------------------------------- Gymnasium VectorEnv
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_vector_env_equals_sync_vector_env(scenario: str) -> None:
+    """Step for step equal to gym's SyncVectorEnv of CentralizedPlatoonEnvs, across
+    several episodes (next-step autoresets, partial ones in "crashy")."""
+    cfg = _config(scenario)
+    B = 4
+    ours = gym.make_vec("platoon_env:Platoon-v0", num_envs=B, config=cfg)
+    ref = gym.make_vec("platoon_env:Platoon-v0", num_envs=B, config=cfg,
+                       vectorization_mode="sync")
+    assert isinstance(ours.unwrapped, PlatoonVectorEnv)
+    assert ours.single_observation_space == ref.single_observation_space
+    assert ours.single_action_space == ref.single_action_space
+    assert ours.observation_space == ref.observation_space
+    assert ours.action_space == ref.action_space
+    assert data_equivalence(ours.reset(seed=SEED), ref.reset(seed=SEED), exact=True)
+    rng = np.random.default_rng(0)
+    ended = np.zeros(B, dtype=bool)
+    n_ends = 0
+    for _ in range(3 * cfg.n_steps + 2):
+        a = _actions(rng, (B, cfg.n_followers))
+        out, expected = ours.step(a), ref.step(a)
+        assert data_equivalence(out, expected, exact=True)
+        ended = out[2] | out[3]
+        n_ends += int(ended.sum())
+    assert n_ends >= 2 * B
+    if scenario == "crashy":
+        assert n_ends > 3 * B  # collisions end episodes early and at different steps
+    del ended
+
+
+def test_vector_env_spaces_dtypes_and_metadata() -> None:
+    env = PlatoonVectorEnv(num_envs=3)
+    assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    n = env.config.n_followers
+    assert env.observation_space.shape == (3, n * 12)
+    assert env.action_space.shape == (3, n)
+    assert env.observation_space.dtype == np.float32
+    assert env.action_space.dtype == np.float32
+    obs, infos = env.reset(seed=0)
+    check_obs(obs, env.observation_space, "reset")
+    assert obs.dtype == np.float32 and obs.flags.writeable
+    for key in ("pi", "effort", "terminal", "collision_cost", "min_gap", "collided", "clipped"):
+        assert infos[key].shape == (3, n)
+        assert infos[f"_{key}"].dtype == np.bool_ and infos[f"_{key}"].all()
+    env.action_space.seed(0)
+    for _ in range(env.config.n_steps + 1):
+        obs, rew, term, trunc, infos = env.step(env.action_space.sample())
+        check_obs(obs, env.observation_space, "step")
+        assert rew.dtype == np.float64 and rew.shape == (3,)
+        assert term.dtype == np.bool_ and trunc.dtype == np.bool_
+    env.close()
+
+
+def test_vector_env_next_step_autoreset() -> None:
+    """At T every platoon truncates; the next step ignores the actions (even NaN),
+    returns the first observation of a new episode, reward 0, flags False."""
+    env = PlatoonVectorEnv(num_envs=2, config=_config("paper_random"))
+    env.reset(seed=SEED)
+    K = env.config.n_steps
+    zero = np.zeros((2, env.config.n_followers), dtype=np.float32)
+    for _ in range(K - 1):
+        _, _, term, trunc, _ = env.step(zero)
+        assert not (term.any() or trunc.any())
+    obs, rew, term, trunc, infos = env.step(zero)
+    assert trunc.all() and not term.any()
+    assert np.allclose(obs[:, 7], 0.0)  # time to go
+    assert np.all(infos["terminal"] > 0)
+    pi_T = infos["pi"].copy()
+    obs, rew, term, trunc, infos = env.step(np.full_like(zero, np.nan))
+    assert np.array_equal(rew, [0.0, 0.0]) and not (term.any() or trunc.any())
+    assert np.allclose(obs[:, 7], 1.0)
+    assert np.all(infos["pi"] == 0.0) and np.all(pi_T > 0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.full_like(zero, np.nan))
+
+
+def test_vector_env_reset_mask_seeds_and_options() -> None:
+    cfg = _config("paper_random")
+    env = PlatoonVectorEnv(num_envs=3, config=cfg)
+    a, _ = env.reset(seed=[5, 6, 7])
+    b, _ = env.reset(seed=5)  # int s -> s + b
+    assert np.array_equal(a, b)
+    env.step(np.zeros((3, 4), dtype=np.float32))
+    mask = np.array([False, True, False])
+    obs, infos = env.reset(seed=5, options={"reset_mask": mask})
+    assert np.array_equal(infos["_pi"], mask)
+    assert np.array_equal(obs[1], a[1]) and not np.array_equal(obs[0], a[0])
+    x0 = np.array(cfg.x0)
+    obs, _ = env.reset(options={"initial_state": x0})
+    assert np.array_equal(obs[0], obs[2])
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.zeros(3, dtype=bool)})
+    with pytest.raises(ValueError, match="ordered"):
+        env.reset(options={"initial_state": np.repeat(x0[None, ::-1], 3, axis=0)})
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((3, 2), dtype=np.float32))
+    c, _ = env.reset()  # no seed: new random episodes, but from the same generators
+    d, _ = PlatoonVectorEnv(num_envs=3, config=cfg).reset()
+    assert not np.array_equal(c, d)
+
+
+def test_record_episode_statistics_returns_minus_social_cost() -> None:
+    cfg = _config("paper_random")
+    env = gym.wrappers.vector.RecordEpisodeStatistics(PlatoonVectorEnv(num_envs=2, config=cfg))
+    env.reset(seed=0)
+    zero = np.zeros((2, 4), dtype=np.float32)
+    for _ in range(cfg.n_steps):
+        _, _, _, trunc, infos = env.step(zero)
+    assert trunc.all() and infos["_episode"].all()
+    assert np.allclose(infos["episode"]["r"], -infos["pi"].sum(axis=1), rtol=1e-12)
+    assert np.array_equal(infos["episode"]["l"], [cfg.n_steps] * 2)
+
+
+# ---------------------------------------------------------------- parity with ParallelEnv
+def _parallel_envs(cfg: PlatoonConfig, B: int, seed: int) -> list[PlatoonParallelEnv]:
+    envs = [PlatoonParallelEnv(cfg) for _ in range(B)]
+    for b, e in enumerate(envs):
+        e.reset(seed=seed + b)
+    return envs
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_batch_equals_independent_parallel_envs(scenario: str) -> None:
+    """The core state, rewards and PIs of platoon b equal a ParallelEnv seeded s + b,
+    bit for bit, over several episodes (each reset draws from the platoon's own RNG)."""
+    cfg = _config(scenario)
+    B = 3
+    batch = PlatoonBatch(cfg, B)
+    batch.seed(SEED, np.arange(B))
+    batch.reset()
+    refs = _parallel_envs(cfg, B, SEED)
+    rng = np.random.default_rng(1)
+    agents = refs[0].possible_agents
+    for _ in range(3 * cfg.n_steps):
+        a = _actions(rng, (B, cfg.n_followers)).astype(np.float64)
+        u = np.clip(a, -1.0, 1.0) * cfg.u_max
+        result = batch.step(u)
+        s = result.state
+        ended = result.terminated | result.truncated
+        for b, e in enumerate(refs):
+            _, rew, term, trunc, info = e.step({ag: a[b, i:i + 1] for i, ag in enumerate(agents)})
+            assert np.array_equal(s.x[b], e.sim_state.x[0])
+            assert np.array_equal(result.reward[b], [rew[ag] for ag in agents])
+            pi = s.effort[b] + s.terminal[b] + s.collision_cost[b] + s.penalty[b]
+            assert np.array_equal(pi, [info[ag]["pi"] for ag in agents])
+            assert bool(result.terminated[b]) == term[agents[0]]
+            assert bool(result.truncated[b]) == trunc[agents[0]]
+            if ended[b]:
+                e.reset()
+        if ended.any():
+            batch.reset(np.flatnonzero(ended))
+            for b in np.flatnonzero(ended):
+                assert np.array_equal(batch.state.x[b], refs[b].sim_state.x[0])
+
+
+def test_per_platoon_sampler_matches_core_sampler() -> None:
+    cfg = paper_random(init_noise=(2.0, 0.5, 0.3))  # high noise: many rejections
+    from platoon_env import sim
+
+    rngs = [np.random.default_rng(i) for i in range(20)]
+    got = sample_initial_states_per_platoon(cfg, rngs)
+    for i in range(20):
+        ref = sim.sample_initial_states(cfg, np.random.default_rng(i), 1)[0]
+        assert np.array_equal(got[i], ref)
+
+
+@pytest.mark.parametrize("n", [1, 1000])
+def test_extreme_platoon_sizes(n: int) -> None:
+    """N = 1 and N = 1000 followers: both vector envs run an episode and agree with
+    ParallelEnvs (N >= 8 also checks the in-order sum of the centralised reward)."""
+    cfg = PlatoonConfig(n_followers=n, horizon=0.5, dt=0.1, init_noise=(0.1, 0.1, 0.1),
+                        action_scale="normalized")
+    B = 2
+    env = PlatoonVectorEnv(num_envs=B, config=cfg)
+    obs, _ = env.reset(seed=3)
+    refs = _parallel_envs(cfg, B, 3)
+    agents = refs[0].possible_agents
+    rng = np.random.default_rng(0)
+    for _ in range(cfg.n_steps):
+        a = _actions(rng, (B, n))
+        obs, rew, _, trunc, infos = env.step(a)
+        for b, e in enumerate(refs):
+            o, r, _, _, inf = e.step({ag: a[b, i:i + 1] for i, ag in enumerate(agents)})
+            assert np.array_equal(obs[b], np.concatenate([o[ag] for ag in agents]))
+            assert rew[b] == sum(r.values())
+            assert np.array_equal(infos["pi"][b], [inf[ag]["pi"] for ag in agents])
+    assert obs.shape == (B, n * 12) and trunc.all()
+
+
+# ---------------------------------------------------------------- SB3 VecEnv
+sb3 = pytest.importorskip("stable_baselines3")
+
+
+def _sb3(cfg: PlatoonConfig, B: int) -> Any:
+    from platoon_env.vector import PlatoonSB3VecEnv
+
+    return PlatoonSB3VecEnv(num_platoons=B, config=cfg)
+
+
+@pytest.mark.parametrize("scenario", ["paper_random", "crashy"])
+def test_sb3_vec_env_equals_parallel_envs(scenario: str) -> None:
+    """Per vehicle: obs, rewards, dones, terminal_observation, TimeLimit.truncated and
+    the final PI equal those of ParallelEnvs seeded s + b, with same-step autoreset."""
+    cfg = _config(scenario)
+    B, n = 3, cfg.n_followers
+    venv = _sb3(cfg, B)
+    assert venv.num_envs == B * n
+    assert venv.seed(SEED)[: n + 1] == [SEED] * n + [SEED + 1]
+    obs = venv.reset()
+    refs = [PlatoonParallelEnv(cfg) for _ in range(B)]
+    ref_obs = [e.reset(seed=SEED + b)[0] for b, e in enumerate(refs)]
+    agents = refs[0].possible_agents
+    flat = lambda per: np.stack([o[ag] for o in per for ag in agents])  # noqa: E731
+    assert np.array_equal(obs, flat(ref_obs))
+    offset = refs[1]._infos()[agents[1]]["shaping_offset"]
+    assert venv.reset_infos[n + 1] == {"platoon": 1, "vehicle": 2, "shaping_offset": offset}
+    rng = np.random.default_rng(2)
+    n_done = 0
+    for _ in range(3 * cfg.n_steps):
+        a = _actions(rng, (B * n, 1))
+        obs, rew, dones, infos = venv.step(a)
+        assert obs.dtype == np.float32 and rew.dtype == np.float64 and dones.dtype == np.bool_
+        for b, e in enumerate(refs):
+            o, r, te, tr, inf = e.step({ag: a[b * n + i] for i, ag in enumerate(agents)})
+            js = slice(b * n, (b + 1) * n)
+            assert np.array_equal(rew[js], [r[ag] for ag in agents])
+            done = te[agents[0]] or tr[agents[0]]
+            assert np.all(dones[js] == done)
+            if done:
+                n_done += 1
+                for i, ag in enumerate(agents):
+                    info = infos[b * n + i]
+                    assert np.array_equal(info["terminal_observation"], o[ag])
+                    assert info["TimeLimit.truncated"] == (tr[ag] and not te[ag])
+                    assert info["pi"] == inf[ag]["pi"]
+                    assert info["collided"] == inf[ag]["collided"]
+                o, _ = e.reset()
+            else:
+                assert all(infos[j] == {} for j in range(b * n, (b + 1) * n))
+            ref_obs[b] = o
+        assert np.array_equal(obs, flat(ref_obs))
+    assert n_done >= 2 * B
+
+
+def test_sb3_truncation_and_termination_flags() -> None:
+    venv = _sb3(_config("crashy"), 8)
+    venv.seed(0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    seen_term = False
+    for _ in range(2 * venv.config.n_steps):
+        _, _, dones, infos = venv.step(_actions(rng, (venv.num_envs, 1)))
+        n = venv.n_followers
+        for b in np.flatnonzero(dones[::n]):
+            platoon = infos[b * n:(b + 1) * n]
+            t = {i["TimeLimit.truncated"] for i in platoon}
+            assert len(t) == 1  # a platoon's vehicles end together
+            # the first collision terminates (no bootstrapping); else T truncates
+            assert t.pop() == (not any(i["collided"] for i in platoon))
+            assert all(i["terminal_observation"].shape == (12,) for i in platoon)
+            seen_term |= not platoon[0]["TimeLimit.truncated"]
+    assert seen_term
+    venv2 = _sb3(_config("paper_random"), 2)
+    venv2.reset()
+    for _ in range(venv2.config.n_steps):
+        obs, _, dones, infos = venv2.step(np.zeros((8, 1), dtype=np.float32))
+    assert dones.all() and all(i["TimeLimit.truncated"] for i in infos)
+    assert np.allclose(obs[:, 7], 1.0)  # already the next episode
+    assert all(np.isclose(i["terminal_observation"][7], 0.0) for i in infos)
+
+
+def test_sb3_vec_monitor_episode_return_is_minus_pi() -> None:
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    cfg = _config("paper_random")
+    venv = VecMonitor(_sb3(cfg, 2), info_keywords=("pi",))
+    venv.seed(1)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(cfg.n_steps):
+        _, _, dones, infos = venv.step(rng.uniform(-1, 1, (8, 1)).astype(np.float32))
+    assert dones.all()
+    for info in infos:
+        ep = info["episode"]
+        assert ep["l"] == cfg.n_steps
+        assert np.isclose(ep["r"], -ep["pi"], rtol=1e-5)
+
+
+def test_sb3_vec_env_attr_access() -> None:
+    from stable_baselines3.common.monitor import Monitor
+
+    venv = _sb3(_config("paper_random"), 2)
+    assert venv.get_attr("render_mode") == [None] * 8
+    assert venv.get_attr("config", indices=[0, 3]) == [venv.config] * 2
+    assert venv.has_attr("config") and not venv.has_attr("no_such_attr")
+    assert venv.env_is_wrapped(Monitor) == [False] * 8
+    venv.set_attr("foo", 3)
+    assert venv.get_attr("foo", 1) == [3]
+    with pytest.raises(ValueError, match="whole vector env"):
+        venv.set_attr("foo", 4, indices=[0])
+    assert venv.env_method("get_wrapper_attr", "foo", indices=[2]) == [3]
+    venv.set_options({"initial_state": np.array(venv.config.x0)})
+    obs = venv.reset()
+    assert np.array_equal(obs[:4], obs[4:])
+    with pytest.raises(ValueError, match="entries"):
+        venv.step(np.zeros((3, 1), dtype=np.float32))
+    venv.close()
+
+
+def _ppo_params(seed: int) -> list[np.ndarray]:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    torch.set_num_threads(1)
+    venv = VecMonitor(_sb3(paper_random(horizon=1.0), 4))
+    model = PPO("MlpPolicy", venv, seed=seed, n_steps=16, batch_size=64, n_epochs=2,
+                policy_kwargs=dict(net_arch=[16]), device="cpu")
+    model.learn(total_timesteps=2 * 16 * venv.num_envs)
+    assert len(model.ep_info_buffer) > 0  # VecMonitor episode stats reached SB3
+    return [p.detach().numpy().copy() for p in model.policy.parameters()]
+
+
+def test_ppo_smoke_is_reproducible() -> None:
+    a, b, c = _ppo_params(0), _ppo_params(0), _ppo_params(1)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=True))
