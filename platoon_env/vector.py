@@ -270,6 +270,13 @@ class PlatoonBatch:
         return sim.observe(self.model, self.state)
 
 
+def _sum_in_order(r: F64) -> F64:
+    """Row sums of r (B, N) added in vehicle order, ((r_1 + r_2) + r_3) + ..., exactly as
+    CentralizedPlatoonEnv's Python ``sum`` (numpy's row ``sum`` is pairwise for N >= 8).
+    Reducing a C-contiguous (N, B) array over axis 0 accumulates row after row."""
+    return np.add.reduce(np.ascontiguousarray(r.T), axis=0)
+
+
 class _ActionMap:
     """Validated actions -> clipped physical inputs, as the ParallelEnv does it."""
 
@@ -415,7 +422,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         u, self._clipped = self._actions(a, ended)
         if not ended.any():
             result = self.batch.step(u)
-            reward = np.cumsum(result.reward, axis=1)[:, -1]  # in vehicle order, as sum()
+            reward = _sum_in_order(result.reward)
             terminated, truncated = result.terminated, result.truncated
         else:
             rows = np.flatnonzero(ended)
@@ -425,7 +432,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
                 truncated = np.zeros(B, dtype=bool)
             else:  # step the others (a platoon that ended is never stepped again)
                 result = self.batch.step(u, np.flatnonzero(~ended))
-                reward = np.cumsum(result.reward, axis=1)[:, -1]
+                reward = _sum_in_order(result.reward)
                 terminated, truncated = result.terminated, result.truncated
             self.batch.reset(rows)
             self._clipped[rows] = False
