@@ -1,0 +1,163 @@
+"""Scenario library: named :class:`~platoon_env.config.PlatoonConfig` factories where
+collision avoidance matters.
+
+Every entry of :data:`SCENARIOS` is a callable ``factory(**overrides) -> PlatoonConfig``;
+keyword ``overrides`` replace any config field (``collision_avoidance="running"``,
+``dt=0.01``, ``n_followers=...`` where the scenario supports it, ...). They are also
+reachable by name through :func:`platoon_env.config.make_config`.
+
+Scenarios (vehicle 0 is the leader; all followers have d_i = 2 m, r_i = 1 m, and the
+paper's weights omega = (6, 3, 8, 5), mu = (12, 10, 1, 5) unless stated otherwise):
+
+``paper_example``
+    Section V of the paper exactly (dt = 0.01, K = 1000); see
+    :func:`platoon_env.config.paper_example`.
+``paper_random``
+    The paper example on dt = 0.1 with seeded random initial states around it: every
+    follower's (p, v, a) gets independent Gaussian noise of standard deviations
+    ``init_noise = (0.5 m, 0.5 m/s, 0.3 m/s^2)``, drawn by the env's generator at
+    ``reset(seed=...)``; draws that break the strict order or start with a gap <= r_i are
+    redrawn (``platoon_env.sim.sample_initial_states``). See
+    :func:`platoon_env.config.paper_random`.
+``closing_in``
+    Followers faster than the leader at small gaps: leader at 10 m/s, followers at
+    11.5, 12, 12.5, 13 m/s, every initial gap 1.5 m (between r = 1 m and d = 2 m),
+    zero accelerations. Each follower must shed 1.5-3 m/s within a 0.5 m margin.
+``leader_braking``
+    Highway platoon at 15 m/s with every gap at d = 2 m (the equilibrium of the
+    quadratic game, so only the leader makes anything happen); the leader commands
+    u_0 = -4 m/s^2 for 1 s <= t < 3 s (its speed falls to about 7 m/s), then 0.
+``leader_accelerating``
+    The same platoon; the leader commands u_0 = +3 m/s^2 for 1 s <= t < 3 s, then 0.
+``stop_and_go``
+    The same platoon; the leader brakes (-4 m/s^2 on [1, 3) s) and accelerates again
+    (+4 m/s^2 on [5, 7) s).
+``heterogeneous_lags``
+    The paper example's initial state and weights with engine lags
+    tau = (0.2, 0.5, 1.0, 1.5) s (leader 0.5 s) on dt = 0.1.
+
+The new scenarios use dt = 0.1 (K = 100 steps over T = 10 s), like ``paper_random``;
+pass ``dt=...`` to change it: the leader's profile is rebuilt on the new grid.
+
+Leader profiles are piecewise-constant *commands* u_0 integrated by the leader's own
+lagged dynamics (``config.leader_accel``, one value per env step), so the leader's
+acceleration follows them with lag ``leader_tau``. Controllers that assume the paper's
+constant-velocity leader (u_0 = 0) predict x_0(t) wrongly in the three profile scenarios.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from platoon_env.config import PlatoonConfig, paper_example, paper_random
+
+#: The paper's follower weights (Section V).
+PAPER_OMEGA = (6.0, 3.0, 8.0, 5.0)
+PAPER_MU = (12.0, 10.0, 1.0, 5.0)
+
+#: Speed [m/s] of the highway platoon of the leader-profile scenarios.
+HIGHWAY_SPEED = 15.0
+
+
+def leader_profile(
+    segments: Sequence[tuple[float, float, float]], horizon: float, dt: float
+) -> NDArray[np.float64]:
+    """Piecewise-constant leader command u_0 (K,) [m/s^2] on the grid t_k = k dt.
+
+    ``segments`` are ``(t_start, t_end, u)`` triples: u_0 = u on the steps whose start
+    time lies in [t_start, t_end); 0 elsewhere. Later segments override earlier ones.
+    """
+    K = int(round(horizon / dt))
+    t = dt * np.arange(K)
+    u = np.zeros(K)
+    for t0, t1, val in segments:
+        # a step belongs to [t0, t1) if its start does (1e-9 guards the float grid)
+        u[(t >= t0 - 1e-9 * dt) & (t < t1 - 1e-9 * dt)] = val
+    return u
+
+
+def _grid(overrides: dict[str, Any], dt: float = 0.1, horizon: float = 10.0) -> tuple[
+    float, float
+]:
+    return float(overrides.get("horizon", horizon)), float(overrides.get("dt", dt))
+
+
+def _highway_state(n: int, speed: float = HIGHWAY_SPEED, gap: float = 2.0) -> NDArray[
+    np.float64
+]:
+    x0 = np.zeros((n + 1, 3))
+    x0[:, 0] = -gap * np.arange(n + 1)
+    x0[:, 1] = speed
+    return x0
+
+
+def closing_in(**overrides: Any) -> PlatoonConfig:
+    """Followers faster than the leader with small gaps (see the module docstring)."""
+    x0 = np.array(
+        [[0.0, 10.0, 0.0], [-1.5, 11.5, 0.0], [-3.0, 12.0, 0.0], [-4.5, 12.5, 0.0],
+         [-6.0, 13.0, 0.0]]
+    )
+    base: dict[str, Any] = dict(
+        n_followers=4, tau=0.5, leader_tau=0.5, spacing=2.0, safe_distance=1.0,
+        omega=PAPER_OMEGA, mu=PAPER_MU, horizon=10.0, dt=0.1, initial_state=x0,
+        name="closing_in",
+    )
+    base.update(overrides)
+    return PlatoonConfig(**base)
+
+
+def _leader_scenario(
+    name: str, segments: Sequence[tuple[float, float, float]], overrides: dict[str, Any]
+) -> PlatoonConfig:
+    horizon, dt = _grid(overrides)
+    base: dict[str, Any] = dict(
+        n_followers=4, tau=0.5, leader_tau=0.5, spacing=2.0, safe_distance=1.0,
+        omega=PAPER_OMEGA, mu=PAPER_MU, horizon=horizon, dt=dt,
+        initial_state=_highway_state(4), leader_accel=leader_profile(segments, horizon, dt),
+        name=name,
+    )
+    base.update(overrides)
+    return PlatoonConfig(**base)
+
+
+#: (t_start, t_end, u_0) segments of the leader-profile scenarios.
+BRAKING = ((1.0, 3.0, -4.0),)
+ACCELERATING = ((1.0, 3.0, 3.0),)
+STOP_AND_GO = ((1.0, 3.0, -4.0), (5.0, 7.0, 4.0))
+
+
+def leader_braking(**overrides: Any) -> PlatoonConfig:
+    """Highway platoon, leader brakes at -4 m/s^2 on [1, 3) s (see the module docstring)."""
+    return _leader_scenario("leader_braking", BRAKING, overrides)
+
+
+def leader_accelerating(**overrides: Any) -> PlatoonConfig:
+    """Highway platoon, leader accelerates at +3 m/s^2 on [1, 3) s."""
+    return _leader_scenario("leader_accelerating", ACCELERATING, overrides)
+
+
+def stop_and_go(**overrides: Any) -> PlatoonConfig:
+    """Highway platoon, leader brakes on [1, 3) s and accelerates again on [5, 7) s."""
+    return _leader_scenario("stop_and_go", STOP_AND_GO, overrides)
+
+
+def heterogeneous_lags(**overrides: Any) -> PlatoonConfig:
+    """The paper example with engine lags tau = (0.2, 0.5, 1.0, 1.5) s on dt = 0.1."""
+    base: dict[str, Any] = dict(tau=(0.2, 0.5, 1.0, 1.5), dt=0.1, name="heterogeneous_lags")
+    base.update(overrides)
+    return paper_example(**base)
+
+
+SCENARIOS: dict[str, Callable[..., PlatoonConfig]] = {
+    "paper_example": paper_example,
+    "paper_random": paper_random,
+    "closing_in": closing_in,
+    "leader_braking": leader_braking,
+    "leader_accelerating": leader_accelerating,
+    "stop_and_go": stop_and_go,
+    "heterogeneous_lags": heterogeneous_lags,
+}
