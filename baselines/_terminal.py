@@ -1,0 +1,123 @@
+"""One vehicle's optimal-control problem with a terminal cost, reduced to 3 dimensions.
+
+With the predecessor's inputs fixed, vehicle i's terminal error is affine in its own
+decision v (v = u_i for the absolute effort, v = xi_i = u_{i-1} - u_i for the relative
+one) and its effort is |v|^2 (dt sum v_k^2, or int v^2 dt)::
+
+    y(T) = b + Gamma lam,   effort = lam^T Gamma lam,   v = B^T e^{(T-s)A^T} lam (or G^T lam/dt)
+
+because any v orthogonal to the span of the costate signals only adds effort. So every
+terminal-cost best response is ``argmin_lam phi(b + Gamma lam) + lam^T Gamma lam`` with
+the 3x3 gramian Gamma of the remaining horizon. For phi(y) = omega |y|^2 (eq. cost) the
+minimiser is closed form (the first-order condition is the paper's costate terminal
+condition lambda(T) = omega y(T), eq. neccesary-lam, with the factor 2 of
+d|y|^2/dy cancelling the 2 of dxi^2/dxi)::
+
+    lam = -omega y,   y = (I + omega Gamma)^{-1} b,   J* = omega b^T y
+
+With the terminal collision term of eq. (cost-col), phi(y) = omega |y|^2 + c(y),
+c(y) = 1/(mu |y + d_hat - r_hat|^2 + eps), the condition becomes eq.
+(neccesary-lam-terminal): lam = -((omega - mu f(y)) y + mu f(y)(r_hat - d_hat)) with
+f = c^2 (eq. func-f); it has no closed form, and :func:`minimize_terminal_ca` solves the
+3-D problem numerically (L-BFGS with the analytic gradient, multi-start).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+
+def quadratic_lambda(b: F64, gamma: F64, omega: float) -> F64:
+    """Closed-form lam = -omega (I + omega Gamma)^{-1} b, (3,)."""
+    return np.asarray(-omega * np.linalg.solve(np.eye(3) + omega * gamma, b), dtype=float)
+
+
+def collision_value_grad(
+    y: F64, mu: float, eps: float, shift: F64
+) -> tuple[float, F64]:
+    """c(y) = 1/(mu |y + shift|^2 + eps) and its gradient -2 mu c^2 (y + shift)."""
+    w = y + shift
+    c = 1.0 / (mu * float(w @ w) + eps)
+    return c, -2.0 * mu * c * c * w
+
+
+class TerminalSolution(NamedTuple):
+    lam: F64  # (3,)
+    y: F64  # (3,) terminal error b + Gamma lam
+    cost: float  # phi(y) + lam^T Gamma lam
+    success: bool
+
+
+def minimize_terminal_ca(
+    b: F64,
+    gamma: F64,
+    omega: float,
+    mu: float,
+    eps: float,
+    dhat: F64,
+    rhat: F64,
+    *,
+    y_starts: tuple[F64, ...] = (),
+    multi_start: bool = True,
+    gtol: float = 1e-12,
+) -> TerminalSolution:
+    """argmin_lam omega|y|^2 + c(y) + lam^T Gamma lam with y = b + Gamma lam (numerical).
+
+    Whitened: Gamma = V diag(s) V^T, y = b + R eta with R = V diag(sqrt s), so the
+    effort is |eta|^2 and the Hessian is I-like. Starts: the quadratic optimum, the free
+    response (eta = 0), six points around the collision bump's centre r_hat - d_hat
+    (unless ``multi_start=False``), and ``y_starts``; the best local minimum is returned.
+    This is a local method: the result is an upper bound on the true minimum (so a
+    best-response gain computed with it is a lower bound). ``success`` is L-BFGS's flag
+    or a gradient below 1e-7 at the returned point.
+    """
+    s, V = np.linalg.eigh(0.5 * (gamma + gamma.T))
+    keep = s > max(float(s.max()), 0.0) * 1e-14
+    if not np.any(keep):
+        y = b.copy()
+        c, _ = collision_value_grad(y, mu, eps, dhat - rhat)
+        return TerminalSolution(np.zeros(3), y, omega * float(y @ y) + c, True)
+    R = V[:, keep] * np.sqrt(s[keep])  # (3, r)
+    shift = dhat - rhat
+
+    def fun(eta: F64) -> tuple[float, F64]:
+        y = b + R @ eta
+        c, gc = collision_value_grad(y, mu, eps, shift)
+        val = omega * float(y @ y) + c + float(eta @ eta)
+        grad = R.T @ (2.0 * omega * y + gc) + 2.0 * eta
+        return val, grad
+
+    def eta_for(y_target: F64) -> F64:
+        sol, *_ = np.linalg.lstsq(R, y_target - b, rcond=None)
+        return np.asarray(sol, dtype=float)
+
+    y_q = np.asarray(np.linalg.solve(np.eye(3) + omega * gamma, b), dtype=float)
+    centre = rhat - dhat
+    width = 3.0 * np.sqrt(eps / mu) + 0.5
+    starts = [eta_for(y_q)]
+    if multi_start:
+        starts.append(np.zeros(R.shape[1]))
+        for j in range(3):
+            for sign in (1.0, -1.0):
+                starts.append(eta_for(centre + sign * width * np.eye(3)[j]))
+    starts.extend(eta_for(np.asarray(y0, dtype=float)) for y0 in y_starts)
+    best: tuple[float, F64, bool] | None = None
+    for eta0 in starts:
+        res = scipy.optimize.minimize(
+            fun, eta0, jac=True, method="L-BFGS-B",
+            options={"gtol": gtol, "ftol": 1e-15, "maxiter": 2000},
+        )
+        ok = bool(res.success) or float(np.max(np.abs(res.jac))) < 1e-7
+        if best is None or res.fun < best[0]:
+            best = (float(res.fun), np.asarray(res.x, dtype=float), ok)
+    assert best is not None
+    eta = best[1]
+    lam = V[:, keep] @ (eta / np.sqrt(s[keep]))
+    y = b + R @ eta
+    return TerminalSolution(lam, y, best[0], best[2])

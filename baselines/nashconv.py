@@ -1,0 +1,426 @@
+"""Exploitability (NashConv) of any joint policy, in the discretised game the env plays.
+
+Roll the policy out; for each vehicle i hold every other vehicle's *realised* inputs
+fixed and compute i's best response (BR) over its whole input sequence u_i[0..K-1]::
+
+    gain_i = J_i(policy) - min_{u_i} J_i(u_i; realised u_{-i}) >= 0,   NashConv = sum_i gain_i
+
+J_i depends only on the inputs of vehicles 0..i (predecessor following), so this is
+exact for any joint policy, closed-loop and learned ones included (their reaction to a
+deviation of i could only affect vehicles behind i, whose PIs do not enter gain_i).
+
+**Quadratic PI** (``collision_avoidance="off"``): closed form, vectorised over vehicles
+and time (no Python loop over steps). With G_i[k] = Ad_i^{K-1-k} Bd_i,
+W_i = sum_k G_i[k] G_i[k]^T and v the decision (v = u_i, absolute effort; v = xi_i =
+u_{i-1} - u_i, relative effort)::
+
+    y_i(K) = b_i -/+ sum_k G_i[k] v_k,  J_i = omega_i |y_i(K)|^2 + dt sum_k v_k^2
+    b_i = x_{i-1}(K) - Ad_i^K x_i(0) - d_hat_i        (- sum_k G_i[k] u_{i-1}[k], relative)
+    e_i = (I + (omega_i/dt) W_i)^{-1} b_i,  v_k = -/+ (omega_i/dt) G_i[k]^T e_i,
+    J_i(BR) = omega_i b_i^T e_i
+
+**Terminal collision term** (eq. cost-col): the BR is reduced exactly to a 3-D problem
+(:mod:`baselines._terminal`) and solved with multi-start L-BFGS (numerical).
+**Running collision term**: L-BFGS over all K inputs with the analytic (adjoint)
+gradient, the dynamics applied by FFT convolution, started from the quadratic BR and
+from the realised inputs (numerical). Numerical BRs are local: their gains are lower
+bounds on the exact ones, and results say ``numerical=True``.
+
+Collision penalties (``config.collision_penalty``) are not part of the game and are
+excluded; episodes are rolled out with ``terminate_on_collision=False``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import NDArray
+
+from baselines._tables import GameTables, make_tables
+from baselines._terminal import minimize_terminal_ca
+from baselines.base import BaselinePolicy
+from platoon_env import dynamics
+from platoon_env.config import PlatoonConfig
+from platoon_env.env import PlatoonParallelEnv
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One episode of a joint policy in the env."""
+
+    x: F64  # (K+1, N+1, 3) states on the grid [m, m/s, m/s^2]
+    u: F64  # (K, N+1) applied inputs, leader first [m/s^2]
+    pi: F64  # (N,) the env's PI J_i at T (info["pi"])
+    min_gap: F64  # (N,) smallest sampled gap [m]
+    collided: NDArray[np.bool_]  # (N,) gap < r_i at some sample
+    clipped: NDArray[np.bool_]  # (N,) some action was clipped to the bound
+    seed: int | None
+
+
+def game_config(
+    config: PlatoonConfig, effort: str | None = None, collision_avoidance: str | None = None
+) -> PlatoonConfig:
+    """The config NashConv evaluates: the game's PI only (no penalty, no termination)."""
+    return config.replace(
+        effort=config.effort if effort is None else effort,
+        collision_avoidance=(config.collision_avoidance if collision_avoidance is None
+                             else collision_avoidance),
+        terminate_on_collision=False,
+        collision_penalty=0.0,
+    )
+
+
+def reset_policy(policy: Any, env: PlatoonParallelEnv, obs: Any, infos: Any) -> None:
+    """Reset any policy-like object for an episode of ``env``.
+
+    Baselines get ``reset(env)``. Other objects: no ``reset`` -> nothing; ``reset()`` ->
+    called bare; a first parameter whose name contains "env" -> ``reset(env)``; two or
+    more positional parameters -> ``reset(obs, infos)``; else ``reset(obs)``.
+    """
+    if isinstance(policy, BaselinePolicy):
+        policy.reset(env)
+        return
+    fn = getattr(policy, "reset", None)
+    if fn is None:
+        return
+    try:
+        params = [
+            p for p in inspect.signature(fn).parameters.values()
+            if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+        ]
+    except (TypeError, ValueError):
+        params = []
+    if not params:
+        fn()
+    elif "env" in params[0].name:
+        fn(env)
+    elif len(params) >= 2:
+        fn(obs, infos)
+    else:
+        fn(obs)
+
+
+def _act(policy: Any, obs: Mapping[str, Any]) -> Mapping[str, Any]:
+    act = getattr(policy, "act", None)
+    if act is not None:
+        return act(obs)  # type: ignore[no-any-return]
+    if callable(policy):
+        return policy(obs)  # type: ignore[no-any-return]
+    raise TypeError(f"a joint policy needs act(obs) or __call__(obs); got {type(policy).__name__}")
+
+
+def rollout(
+    config: PlatoonConfig,
+    policy: Any,
+    seed: int | None = None,
+    *,
+    options: Mapping[str, Any] | None = None,
+) -> Rollout:
+    """Run one episode of ``policy`` (anything with ``act``, see :func:`reset_policy`)."""
+    env = PlatoonParallelEnv(config)
+    obs, infos = env.reset(seed=seed, options=options)
+    reset_policy(policy, env, obs, infos)
+    K, n1 = config.n_steps, config.n_vehicles
+    x = np.empty((K + 1, n1, 3))
+    u = np.empty((K, n1))
+    x[0] = env.sim_state.x[0]
+    clipped = np.zeros(config.n_followers, dtype=bool)
+    k = 0
+    while env.agents:
+        obs, _, _, _, infos = env.step(_act(policy, obs))
+        s = env.sim_state
+        x[k + 1] = s.x[0]
+        u[k] = s.u_prev[0]
+        clipped |= np.array([infos[a]["clipped"] for a in env.possible_agents])
+        k += 1
+    if k != K:
+        raise RuntimeError(f"episode ended after {k} of {K} steps (terminate_on_collision?)")
+    s = env.sim_state
+    pi = s.effort[0] + s.terminal[0] + s.collision_cost[0] + s.penalty[0]
+    return Rollout(x=x, u=u, pi=np.array(pi), min_gap=np.array(s.min_gap[0]),
+                   collided=np.array(s.collided[0]), clipped=clipped, seed=seed)
+
+
+# ---------------------------------------------------------------------- best responses
+@dataclass(frozen=True)
+class BestResponse:
+    """Every vehicle's best response to the others' realised inputs."""
+
+    pi: F64  # (N,) J_i at the best response
+    u: F64  # (K, N) the best-response input sequence of each vehicle [m/s^2]
+    y_terminal: F64  # (N, 3) y_i(K) under the best response
+    numerical: bool
+    method: str
+    converged: NDArray[np.bool_]  # (N,)
+
+
+def _vehicle_arrays(t: GameTables) -> tuple[F64, F64, F64]:
+    """Per follower: G (N, K, 3), W (N, 3, 3), Ad^K (N, 3, 3)."""
+    g = t.gidx[1:]
+    G = t.G[g]
+    W = t.W_suffix[g, 0]
+    AdK = dynamics.expA(t.tau[1:], t.horizon)
+    return G, W, AdK
+
+
+def _terminal_states(t: GameTables, x0: F64, u: F64) -> F64:
+    """x_j(K) = Ad_j^K x_j(0) + sum_k G_j[k] u_j[k] for all vehicles, (N+1, 3)."""
+    AdK = dynamics.expA(t.tau, t.horizon)
+    return np.asarray(
+        np.einsum("nij,nj->ni", AdK, x0) + np.einsum("nkj,kn->nj", t.G[t.gidx], u),
+        dtype=float,
+    )
+
+
+def _affine_terms(
+    t: GameTables, x0: F64, u: F64, effort: str
+) -> tuple[F64, F64, F64, F64]:
+    """b (N, 3), sign (+1: y = b + G v, -1: y = b - G v), G (N, K, 3), W (N, 3, 3)."""
+    G, W, AdK = _vehicle_arrays(t)
+    xK = _terminal_states(t, x0, u)
+    b = xK[:-1] - np.einsum("nij,nj->ni", AdK, x0[1:]) - t.spacing_hat
+    if effort == "relative":
+        b = b - np.einsum("nkj,kn->nj", G, u[:, :-1])
+        sign = 1.0
+    else:
+        sign = -1.0
+    return b, np.full(t.n_followers, sign), G, W
+
+
+def best_response(
+    config: PlatoonConfig,
+    x0: F64,
+    u: F64,
+    *,
+    x: F64 | None = None,
+    effort: str | None = None,
+    collision_avoidance: str | None = None,
+    maxiter: int = 3000,
+) -> BestResponse:
+    """Best responses of all followers to realised inputs (module docstring).
+
+    Args:
+        config: the game (its effort and collision terms unless overridden).
+        x0: (N+1, 3) initial state; u: (K, N+1) realised inputs, leader first.
+        x: (K+1, N+1, 3) realised trajectory (only the running collision term uses it;
+            computed from x0, u if omitted).
+        maxiter: L-BFGS iterations (numerical cases).
+    """
+    t = make_tables(config)
+    effort = config.effort if effort is None else effort
+    ca = config.collision_avoidance if collision_avoidance is None else collision_avoidance
+    x0 = np.asarray(x0, dtype=float)
+    u = np.asarray(u, dtype=float)
+    K, n = t.n_steps, t.n_followers
+    if x0.shape != (n + 1, 3) or u.shape != (K, n + 1):
+        raise ValueError(f"x0 must be ({n + 1}, 3) and u ({K}, {n + 1}); got {x0.shape}, {u.shape}")
+    dt = t.dt
+    b, sign, G, W = _affine_terms(t, x0, u, effort)
+    gam = W / dt
+    om = t.omega
+    # closed-form quadratic BR (also the start of the numerical ones)
+    e = np.asarray(
+        np.linalg.solve(np.eye(3)[None] + om[:, None, None] * gam, b[..., None])[..., 0],
+        dtype=float,
+    )
+    lam = -om[:, None] * e  # y = b + Gamma lam
+    pi = om * np.einsum("nj,nj->n", b, e)
+
+    def inputs_from_v(v: F64) -> F64:
+        return np.asarray(v if effort == "absolute" else u[:, :-1] - v, dtype=float)
+
+    # v = sign * G^T lam / dt gives y = b + Gamma lam
+    v_q = sign[None, :] * np.einsum("nkj,nj->kn", G, lam) / dt
+    if ca == "off":
+        return BestResponse(pi=pi, u=inputs_from_v(v_q), y_terminal=e, numerical=False,
+                            method="closed-form LQ", converged=np.ones(n, dtype=bool))
+    converged = np.zeros(n, dtype=bool)
+    v = v_q.copy()
+    yT = e.copy()
+    v_real = u[:, 1:] if effort == "absolute" else u[:, :-1] - u[:, 1:]
+    if ca == "terminal":
+        y_real = b + sign[:, None] * np.einsum("nkj,kn->nj", G, v_real)
+        for i in range(n):
+            sol = minimize_terminal_ca(
+                b[i], gam[i], float(om[i]), float(t.mu[i]), t.epsilon,
+                t.spacing_hat[i], t.safe_hat[i], y_starts=(y_real[i],),
+            )
+            pi[i] = sol.cost
+            yT[i] = sol.y
+            v[:, i] = sign[i] * (G[i] @ sol.lam) / dt
+            converged[i] = sol.success
+        return BestResponse(pi=pi, u=inputs_from_v(v), y_terminal=yT, numerical=True,
+                            method="L-BFGS (exact 3-D reduction)", converged=converged)
+    # running collision term: K-dimensional L-BFGS
+    if x is None:
+        x = dynamics.integrate_zoh(x0, u, t.coeffs)
+    obj = RunningObjective(t, x, u, effort)
+    for i in range(n):
+        best: tuple[float, F64, bool] | None = None
+        for v0 in (v_q[:, i], v_real[:, i]):
+            res = scipy.optimize.minimize(
+                obj.value_grad, v0, args=(i,), jac=True, method="L-BFGS-B",
+                options={"maxiter": maxiter, "gtol": 1e-10, "ftol": 1e-15, "maxcor": 30},
+            )
+            ok = bool(res.success) or float(np.max(np.abs(res.jac))) < 1e-7
+            if best is None or res.fun < best[0]:
+                best = (float(res.fun), np.asarray(res.x, dtype=float), ok)
+        assert best is not None
+        pi[i], v[:, i], converged[i] = best
+        yT[i] = obj.errors(best[1], i)[-1]
+    return BestResponse(pi=pi, u=inputs_from_v(v), y_terminal=yT, numerical=True,
+                        method="L-BFGS (K-dim, adjoint gradient)", converged=converged)
+
+
+class RunningObjective:
+    """J_i(v) with the running collision term (trapezoidal on the grid, as the env) and
+    its gradient, for the decision v (K,) of vehicle i (v = u_i or xi_i)."""
+
+    def __init__(self, t: GameTables, x: F64, u: F64, effort: str) -> None:
+        self.t = t
+        self.effort = effort
+        K, n = t.n_steps, t.n_followers
+        self.nfft = int(2 ** np.ceil(np.log2(2 * K)))
+        Phi = t.G[:, ::-1]  # (n_g, K, 3): Phi[m] = Ad^m Bd
+        self.F_phi = np.fft.rfft(Phi, n=self.nfft, axis=1)  # (n_g, F, 3)
+        kk = np.arange(K + 1)
+        free = np.einsum("knij,nj->kni", dynamics.expA(t.tau[None, 1:], (kk * t.dt)[:, None]),
+                         x[0, 1:])  # (K+1, N, 3) Ad^k x_i(0)
+        base = x[:, :-1] - free - t.spacing_hat[None]  # x_{i-1}[k] - Ad^k x_i(0) - d_hat
+        if effort == "relative":
+            for i in range(n):
+                base[1:, i] -= self._conv(u[:, i], i)
+            self.sign = 1.0
+        else:
+            self.sign = -1.0
+        self.base = base  # (K+1, N, 3)
+        self.w = np.full(K + 1, t.dt)
+        self.w[[0, -1]] *= 0.5
+
+    def _conv(self, v: F64, i: int) -> F64:
+        """sum_{j<k} Phi[k-1-j] v_j for k = 1..K: (K, 3)."""
+        g = int(self.t.gidx[i + 1])
+        Fv = np.fft.rfft(v, n=self.nfft)
+        return np.fft.irfft(self.F_phi[g] * Fv[:, None], n=self.nfft, axis=0)[: self.t.n_steps]
+
+    def _corr(self, h: F64, i: int) -> F64:
+        """sum_{m} Phi[m]^T h[j+m] for j = 0..K-1, h (K, 3)."""
+        g = int(self.t.gidx[i + 1])
+        Fh = np.fft.rfft(h, n=self.nfft, axis=0)
+        r = np.fft.irfft(np.conj(self.F_phi[g]) * Fh, n=self.nfft, axis=0)
+        return np.asarray(r[: self.t.n_steps].sum(axis=1), dtype=float)
+
+    def errors(self, v: F64, i: int) -> F64:
+        y = self.base[:, i].copy()
+        y[1:] += self.sign * self._conv(v, i)
+        return y
+
+    def value_grad(self, v: F64, i: int) -> tuple[float, F64]:
+        t = self.t
+        y = self.errors(v, i)
+        om, mu = float(t.omega[i]), float(t.mu[i])
+        wv = y + (t.spacing_hat[i] - t.safe_hat[i])
+        c = 1.0 / (mu * np.einsum("kj,kj->k", wv, wv) + t.epsilon)
+        val = om * float(y[-1] @ y[-1]) + t.dt * float(v @ v) + float(self.w @ c)
+        gy = (-2.0 * mu * (self.w * c * c))[:, None] * wv  # dJ/dy_k of the running term
+        gy[-1] += 2.0 * om * y[-1]
+        grad = self.sign * self._corr(gy[1:], i) + 2.0 * t.dt * v
+        return val, grad
+
+
+# ---------------------------------------------------------------------- NashConv
+@dataclass(frozen=True)
+class NashConvResult:
+    """Per-seed, per-vehicle exploitability of a joint policy.
+
+    ``gains[s, i] = pi_policy[s, i] - pi_br[s, i]``; ``nash_conv[s]`` is their sum.
+    Closed-form gains are exact to rounding (so an exact equilibrium gives ~1e-15 J,
+    possibly of either sign); numerical ones are lower bounds.
+    """
+
+    policy: str
+    effort: str
+    collision_avoidance: str
+    seeds: tuple[int | None, ...]
+    pi_policy: F64  # (S, N)
+    pi_br: F64  # (S, N)
+    numerical: bool
+    method: str
+    converged: NDArray[np.bool_]  # (S, N)
+    br_max_abs_u: F64  # (S, N) max |u| of each best response [m/s^2]
+    policy_clipped: NDArray[np.bool_]  # (S, N)
+    seconds: float
+    rollouts: tuple[Rollout, ...] = field(repr=False, default=())
+
+    @property
+    def gains(self) -> F64:
+        return np.asarray(self.pi_policy - self.pi_br, dtype=float)
+
+    @property
+    def nash_conv(self) -> F64:
+        return np.asarray(self.gains.sum(axis=-1), dtype=float)
+
+    @property
+    def mean(self) -> float:
+        return float(self.nash_conv.mean())
+
+    @property
+    def relative(self) -> F64:
+        """NashConv / sum_i J_i(policy), per seed."""
+        return np.asarray(self.nash_conv / self.pi_policy.sum(axis=-1), dtype=float)
+
+    def summary(self) -> str:
+        kind = "numerical" if self.numerical else "exact"
+        return (f"{self.policy}: NashConv {self.mean:.6g} ({kind}, {self.method}; effort="
+                f"{self.effort}, collision={self.collision_avoidance}; "
+                f"{len(self.seeds)} seed(s), {self.seconds:.2f} s)")
+
+
+def nash_conv(
+    config: PlatoonConfig,
+    joint_policy: Any,
+    seeds: Iterable[int | None] = (0,),
+    *,
+    effort: str | None = None,
+    collision_avoidance: str | None = None,
+    keep_rollouts: bool = False,
+    maxiter: int = 3000,
+) -> NashConvResult:
+    """Exploitability of ``joint_policy`` (anything with ``act(obs)`` or callable; see
+    :func:`reset_policy`) in the discretised game of ``config`` (effort and collision
+    term overridable), averaged over ``seeds`` of the env's initial-state draw."""
+    cfg = game_config(config, effort, collision_avoidance)
+    start = time.perf_counter()
+    seeds = tuple(seeds)
+    pis, brs, conv, umax, clip, rolls = [], [], [], [], [], []
+    br: BestResponse | None = None
+    for seed in seeds:
+        r = rollout(cfg, joint_policy, seed)
+        br = best_response(cfg, r.x[0], r.u, x=r.x, maxiter=maxiter)
+        pis.append(r.pi)
+        brs.append(br.pi)
+        conv.append(br.converged)
+        umax.append(np.abs(br.u).max(axis=0))
+        clip.append(r.clipped)
+        if keep_rollouts:
+            rolls.append(r)
+    assert br is not None
+    name = getattr(joint_policy, "name", type(joint_policy).__name__)
+    return NashConvResult(
+        policy=str(name), effort=cfg.effort, collision_avoidance=cfg.collision_avoidance,
+        seeds=seeds, pi_policy=np.array(pis), pi_br=np.array(brs), numerical=br.numerical,
+        method=br.method, converged=np.array(conv), br_max_abs_u=np.array(umax),
+        policy_clipped=np.array(clip), seconds=time.perf_counter() - start,
+        rollouts=tuple(rolls),
+    )
+
+
+PolicyFactory = Callable[[PlatoonConfig], Any]

@@ -1,0 +1,85 @@
+"""Baselines by string name: ``make_baseline("nash_discrete", config)``.
+
+Names (``available_baselines()``); append ``_cl`` to any analytic one for its
+closed-loop variant, re-solved from the current state every step (override with
+``resolve_every=k``):
+
+==============================  =======================================================
+``zero``                        u = 0
+``linear``                      linear constant-spacing feedback (triple pole at -1)
+``paper_nash``                  Theorem 1 as published (eq. sol-xi, eq. notion-u)
+``paper_estimated_nash``        Theorem 2 as published (eq. sol-xi-col, eq. Nash-est)
+``paper_estimated_nash_tv``     eq. (Nash-est-t) as published
+``nash_continuous[_E]``         exact open-loop Nash of the continuous game
+``nash_discrete[_E]``           exact Nash of the env's discretised game
+``nash_discrete_terminal_ca[_E]``  same with the terminal collision term (numerical 3-D)
+``nash_continuous_terminal_ca[_E]``  continuous-time counterpart
+==============================  =======================================================
+
+``_E`` is ``_absolute`` or ``_relative``; without it the effort is ``config.effort``.
+Keyword arguments go to the constructor (e.g. ``precise=True``, ``know_leader=False``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from baselines.base import BaselinePolicy
+from baselines.classical import LinearFeedback, ZeroInput
+from baselines.nash import ExactNash
+from baselines.paper import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
+from platoon_env.config import PlatoonConfig
+
+Factory = Callable[..., BaselinePolicy]
+
+
+def _nash(time_model: str, effort: str | None, collision: str) -> Factory:
+    def make(config: PlatoonConfig, **kw: Any) -> BaselinePolicy:
+        return ExactNash(config, effort=effort, time_model=time_model, collision=collision, **kw)
+
+    return make
+
+
+def _registry() -> dict[str, Factory]:
+    reg: dict[str, Factory] = {
+        "zero": ZeroInput,
+        "linear": LinearFeedback,
+        "paper_nash": PaperNash,
+        "paper_estimated_nash": PaperEstimatedNash,
+        "paper_estimated_nash_tv": PaperEstimatedNashTimeVarying,
+    }
+    for tm in ("continuous", "discrete"):
+        for ca, ca_name in (("off", ""), ("terminal", "_terminal_ca")):
+            reg[f"nash_{tm}{ca_name}"] = _nash(tm, None, ca)
+            for eff in ("absolute", "relative"):
+                reg[f"nash_{tm}{ca_name}_{eff}"] = _nash(tm, eff, ca)
+    return reg
+
+
+BASELINES: dict[str, Factory] = _registry()
+#: Names that accept ``resolve_every`` (and so have a ``_cl`` variant).
+ANALYTIC = tuple(n for n in BASELINES if n not in ("zero", "linear"))
+
+
+def available_baselines(closed_loop: bool = True) -> list[str]:
+    """All registered names (with the ``_cl`` variants unless ``closed_loop=False``)."""
+    names = list(BASELINES)
+    if closed_loop:
+        names += [f"{n}_cl" for n in ANALYTIC]
+    return names
+
+
+def make_baseline(name: str, config: PlatoonConfig, **kwargs: Any) -> BaselinePolicy:
+    """Construct the baseline called ``name`` for ``config`` (module docstring)."""
+    base = name
+    if name.endswith("_cl") and name[:-3] in ANALYTIC:
+        base = name[:-3]
+        kwargs.setdefault("resolve_every", 1)
+    try:
+        factory = BASELINES[base]
+    except KeyError:
+        raise ValueError(
+            f"unknown baseline {name!r}; known: {available_baselines()}"
+        ) from None
+    return factory(config, **kwargs)
