@@ -226,8 +226,8 @@ class PlatoonBatch:
         """Start a new episode in the platoons ``idx`` (all if None), drawing their
         initial states from their generators, or taking ``initial_state``."""
         B = self.num_platoons
-        all_rows = idx is None or idx.size == B
-        rows = np.arange(B) if idx is None else idx
+        rows = np.arange(B) if idx is None else np.asarray(idx, dtype=np.intp)
+        all_rows = rows.size == B and bool(np.all(rows == np.arange(B)))
         if initial_state is not None:
             x0 = _check_initial_states(self.config, initial_state, rows.size)
         else:

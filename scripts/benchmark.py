@@ -375,14 +375,13 @@ def main(argv: list[str] | None = None) -> int:
     raw["scaling_batch"] = sweep_batch
     raw["scaling_ms_per_step"] = {n: 1e3 * t for n, t in sweep.items()}
     raw["scaling_vehicle_steps_per_s"] = {n: sweep_batch * n / t for n, t in sweep.items()}
-    # affine fit t(N) = a + b N over N >= 16 (below that the per-call overhead a dominates)
-    big = [n for n in SCALING_N if n >= 16]
-    Ns = np.array(big, dtype=float)
-    ts = np.array([sweep[n] for n in big])
-    slope, intercept = np.polyfit(Ns, ts, 1)
-    fit_err = float(np.max(np.abs(slope * Ns + intercept - ts) / ts))
-    raw["scaling_linear_fit"] = {"intercept_ms": 1e3 * intercept,
-                                 "ms_per_follower": 1e3 * slope, "max_rel_residual": fit_err}
+    # linear growth: the cost per vehicle-step stays flat once the per-call overhead
+    # (which dominates at N = 1 and 4) is amortised
+    per_vehicle = {n: sweep[n] / (sweep_batch * n) for n in SCALING_N}
+    big = [per_vehicle[n] for n in SCALING_N if n >= 16]
+    spread = max(big) / min(big)
+    raw["scaling_ns_per_vehicle_step"] = {n: 1e9 * c for n, c in per_vehicle.items()}
+    raw["scaling_per_vehicle_cost_spread_n_ge_16"] = spread
 
     # 4. peak RSS ---------------------------------------------------------------
     rss = measure_rss(B)
@@ -415,8 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         prev = f"{sweep[n] / sweep[n // 4]:.1f}" if n // 4 in sweep else "-"
         print(f"| {n} | {sweep[n] / sweep[1]:.1f} | {prev} | {vs[n] / vs[1024]:.2f} |")
     print()
-    print(f"Affine fit t(N) = a + b N over N >= 16: a = {1e3 * intercept:.3f} ms, "
-          f"b = {1e3 * slope:.4f} ms per follower, max relative residual {fit_err:.0%}")
+    print(f"Cost per vehicle-step for N >= 16: max / min = {spread:.2f} (1.00 = exactly linear)")
     print()
     print("Raw rates on this machine (context for the ratios):")
     print()
