@@ -84,6 +84,7 @@ violation of the stationarity equation u_i = a_i + (1/(2dt)) (...) in control un
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -108,11 +109,15 @@ Mode = Literal["off", "terminal", "running"]
 Effort = Literal["absolute", "relative"]
 
 __all__ = [
+    "CollisionCertificate",
+    "CollisionNash",
     "CollisionNashError",
     "CollisionNashSolution",
     "TerminalBestResponse",
     "VehicleReport",
+    "SolutionPlan",
     "best_response_lbfgs",
+    "collision_free_bound",
     "nash_conv",
     "pi_of_controls",
     "solve_collision_nash",
@@ -252,8 +257,7 @@ def _make_game(
     if not 0 <= k0 < K_full:
         raise ValueError(f"start step k0 must be in [0, {K_full}), got {k0}")
     K = K_full - k0
-    tau = np.concatenate([[config.leader_tau], np.asarray(config.tau, dtype=float)])
-    Ad, Bd = _zoh_unique(tau, config.dt)
+    Ad, Bd, G_full = _tables(config)
     if leader_u is None:
         lu = np.zeros(K_full) if config.leader_accel is None else np.array(config.leader_accel)
         lu = lu[k0:]
@@ -271,7 +275,7 @@ def _make_game(
     d = np.array(config.spacing)
     return _Game(
         K=K, dt=config.dt, n=config.n_followers, Ad=Ad, Bd=Bd,
-        G=reachability(Ad, Bd, K), AdK=matrix_power(Ad, K),
+        G=G_full[:, k0:], AdK=matrix_power(Ad, K),
         coeffs=StepCoefficients(config.dt, Ad[:, 0, 2], Ad[:, 1, 2], Ad[:, 2, 2], Bd[:, 0],
                                 Bd[:, 1], Bd[:, 2]), x0=x, u_leader=lu, spacing=d,
         shift=d - np.array(config.safe_distance), omega=np.array(config.omega),
@@ -280,11 +284,19 @@ def _make_game(
     )
 
 
-def _zoh_unique(tau: F64, dt: float) -> tuple[F64, F64]:
-    """``dynamics.zoh`` evaluated once per distinct engine lag."""
+@functools.lru_cache(maxsize=16)
+def _tables(config: PlatoonConfig) -> tuple[F64, F64, F64]:
+    """Ad (N+1, 3, 3), Bd (N+1, 3) (``dynamics.zoh``, once per distinct lag) and the
+    full-horizon G (N+1, K, 3) (``dynamics.reachability``); the horizon [k0, T] uses
+    G[:, k0:] because G[k] = Ad^{K-1-k} Bd. Cached per config, read-only."""
+    tau = np.concatenate([[config.leader_tau], np.asarray(config.tau, dtype=float)])
     uniq, inv = np.unique(tau, return_inverse=True)
-    Ad, Bd = zoh(uniq, dt)
-    return Ad[inv], Bd[inv]
+    Adu, Bdu = zoh(uniq, config.dt)
+    Gu = reachability(Adu, Bdu, config.n_steps)
+    out = (Adu[inv], Bdu[inv], Gu[inv])
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def _integrate(g: _Game, u: F64) -> F64:
@@ -1141,3 +1153,285 @@ def nash_conv(
     gains = pi - br
     nc = float(np.sum(np.maximum(gains, 0.0)))
     return NashConvResult(pi, br, gains, nc, nc / float(np.sum(np.abs(pi))))
+
+
+# ============================================================================ policies
+@dataclass(frozen=True, eq=False)
+class SolutionPlan:
+    """A :class:`CollisionNashSolution` made at step k0, in the plan interface of
+    :class:`baselines.base.PlanPolicy` (inputs, input_table, trajectory, effort,
+    terminal_error)."""
+
+    solution: CollisionNashSolution
+    k0: int
+    spacing: F64  # (N,) [m]
+
+    def inputs(self, k: int) -> F64:
+        """Followers' inputs (N,) [m/s^2] on step k (k0 <= k < K)."""
+        return np.asarray(self.solution.u[k - self.k0], dtype=float)
+
+    def input_table(self) -> F64:
+        """(K - k0, N+1) inputs, leader first."""
+        return np.concatenate([self.solution.u_leader[:, None], self.solution.u], axis=1)
+
+    def trajectory(self) -> F64:
+        """(K - k0 + 1, N+1, 3) predicted states."""
+        return self.solution.trajectory
+
+    def terminal_error(self) -> F64:
+        """(N, 3) predicted y_i(K)."""
+        return np.asarray(game.errors(self.solution.trajectory[-1], self.spacing), dtype=float)
+
+    def effort(self, mode: str) -> F64:
+        """(N,) predicted effort term dt sum_k effort_i[k] under ``mode``."""
+        rate = game.effort_rate(self.input_table(), mode)
+        return np.asarray(self.solution.dt * rate.sum(axis=0), dtype=float)
+
+
+def _policy_base() -> type:
+    from baselines.base import PlanPolicy
+
+    return PlanPolicy
+
+
+class CollisionNash(_policy_base()):  # type: ignore[misc]
+    """The numerical open-loop Nash equilibrium of the collision-avoidance game as a
+    baseline policy (:class:`baselines.base.PlanPolicy` interface).
+
+    Open loop (default): solved once at ``reset`` from the env's state.
+    Receding horizon (``resolve_every=k``): re-solved every k steps from the current
+    state on the shrinking horizon [t_k, T], warm-started from the previous plan. In the
+    nominal game (no noise, leader as assumed) an open-loop Nash equilibrium is
+    time-consistent along its own path, so the two coincide to solver tolerance; they
+    differ when the state leaves the predicted path (noise, a leader the plan did not
+    know: ``know_leader=False``).
+
+    Args:
+        config: the scenario.
+        mode: ``"terminal"``, ``"running"`` or ``"off"``; default
+            ``config.collision_avoidance`` (``"terminal"`` if that is ``"off"``).
+        effort: ``"absolute"`` / ``"relative"``; default ``config.effort``.
+        know_leader: plan with ``config.leader_accel`` (default) or with u_0 = 0 from
+            the current leader state (the paper's constant-velocity assumption).
+        global_search: multi-start sweep of the running form at reset (re-solves only
+            continue the previous local equilibrium unless ``resolve_global``).
+        tol: first-order residual tolerance [m/s^2].
+        resolve_every, precise: see :class:`baselines.base.BaselinePolicy`.
+
+    After ``reset``: ``solutions`` (every solve of the episode, with its convergence
+    report and run time) and ``solution`` (the one made at reset).
+    """
+
+    def __init__(
+        self,
+        config: PlatoonConfig,
+        *,
+        mode: Mode | None = None,
+        effort: Effort | None = None,
+        know_leader: bool = True,
+        global_search: bool = True,
+        resolve_global: bool = False,
+        tol: float = 1e-9,
+        resolve_every: int | None = None,
+        precise: bool = False,
+    ) -> None:
+        if mode is None:
+            mode = "terminal" if config.collision_avoidance == "off" else config.collision_avoidance
+        effort = config.effort if effort is None else effort
+        if mode not in ("off", "terminal", "running"):
+            raise ValueError(f"mode must be 'off', 'terminal' or 'running', got {mode!r}")
+        if effort not in ("absolute", "relative"):
+            raise ValueError(f"effort must be 'absolute' or 'relative', got {effort!r}")
+        self.mode: str = mode
+        self.effort: str = effort
+        self.know_leader = bool(know_leader)
+        self.global_search = bool(global_search)
+        self.resolve_global = bool(resolve_global)
+        self.tol = float(tol)
+        self.name = f"collision_nash_{mode}_{effort}" + ("" if know_leader else "_cv")
+        super().__init__(config, resolve_every=resolve_every, precise=precise)
+        self.solutions: list[CollisionNashSolution] = []
+
+    def _solve(self, x: F64, k: int, *, initial: bool) -> None:
+        if initial:
+            self.solutions = []
+            self._plan = None
+        super()._solve(x, k, initial=initial)
+
+    def _make_plan(self, x: F64, k: int) -> SolutionPlan:
+        K = self.config.n_steps
+        leader_u = None if self.know_leader else np.zeros(K - k)
+        warm = None
+        prev = self._plan
+        if self.mode == "running" and isinstance(prev, SolutionPlan) and k >= prev.k0:
+            warm = prev.solution.u[k - prev.k0:]
+        first = not self.solutions
+        sol = solve_collision_nash(
+            self.config, mode=self.mode, effort=self.effort, x0=x, k0=k,  # type: ignore[arg-type]
+            leader_u=leader_u, warm_start=warm, tol=self.tol,
+            global_search=self.global_search and (first or self.resolve_global),
+        )
+        self.solutions.append(sol)
+        return SolutionPlan(sol, k, np.array(self.config.spacing, dtype=float))
+
+    @property
+    def solution(self) -> CollisionNashSolution:
+        """The equilibrium solved at reset."""
+        if not self.solutions:
+            raise RuntimeError(f"{self.name}: call reset() first")
+        return self.solutions[0]
+
+    @property
+    def solve_time(self) -> float:
+        """Total solver wall time of the episode so far [s]."""
+        return float(sum(s.wall_time for s in self.solutions))
+
+    @property
+    def max_residual(self) -> float:
+        """Largest first-order residual over every solve of the episode [m/s^2]."""
+        return max(s.residual for s in self.solutions)
+
+
+# ================================================= can any best response avoid the collision?
+@dataclass(frozen=True)
+class CollisionCertificate:
+    """Whether follower i could avoid a collision, and at what cost, given the others'
+    realised inputs (module docstring of :func:`collision_free_bound`).
+
+    Attributes:
+        vehicle: i.
+        pi: J_i of the realised inputs (the equilibrium's, when certifying one).
+        lower_bound: a rigorous lower bound on J_i over every input sequence inside the
+            action box with every sampled gap p_{i-1}(k) - p_i(k) >= r_i (k = 1..K);
+            +inf when that set is empty (the collision cannot be avoided at all).
+        upper_bound: J_i of the best collision-free sequence found (a local minimum of
+            the constrained problem; nan if none was found).
+        certified: lower_bound > pi: every collision-free response costs more, so i's
+            best response collides.
+        collides: the realised gaps of i go below r_i.
+    """
+
+    vehicle: int
+    pi: float
+    lower_bound: float
+    upper_bound: float
+    certified: bool
+    collides: bool
+
+
+def collision_free_bound(
+    config: PlatoonConfig,
+    i: int,
+    X: F64,
+    u_full: F64,
+    *,
+    mode: str | None = None,
+    effort: str | None = None,
+) -> CollisionCertificate:
+    r"""Lower-bound the cost of every collision-free response of follower i.
+
+    With the others' inputs fixed (u_full (K, N+1), trajectory X (K+1, N+1, 3)), i's
+    gaps are affine in u_i: gap_k = y_free,p(k) + d_i - (S_k u_i)_p, and so is y_i(K).
+    Dropping the collision term (c >= 0) leaves the strictly convex quadratic
+    J_q(u) = dt |u - a|^2 + omega |y_K|^2 = u^T H u / 2 + c^T u + const with
+    H = 2 dt I + 2 omega G G^T. Over the polyhedron P = {A u <= b} (gaps >= r_i and
+    |u_k| <= u_max), weak duality gives for every lambda >= 0
+
+    .. math::
+
+        \min_{u \in P} J_i(u) \ge \min_{u \in P} J_q(u) \ge
+        g(\lambda) = const - \tfrac12 (c + A^T\lambda)^T H^{-1} (c + A^T\lambda)
+                     - \lambda^T b,
+
+    with H^{-1} by Woodbury (H is 2 dt I plus rank 3). g is maximised over lambda >= 0 by
+    L-BFGS-B; its value at the returned lambda is the (rigorous) ``lower_bound``. If it
+    exceeds J_i(realised), no collision-free response can match the realised one: a
+    rational vehicle under this PI prefers the collision. ``upper_bound`` is a
+    constrained local minimum of the full J_i (SLSQP from the dual's primal point).
+    """
+    mode_ = config.collision_avoidance if mode is None else mode
+    effort_ = config.effort if effort is None else effort
+    prob = _conv_problem(config, i, X, u_full, mode_, effort_)
+    K = u_full.shape[0]
+    dt, om = config.dt, prob.omega
+    d = float(config.spacing[i - 1])  # type: ignore[index]
+    r = float(config.safe_distance[i - 1])  # type: ignore[index]
+    pi = prob.cost_grad(u_full[:, i])[0]
+    collides = bool(np.any(X[:, i - 1, 0] - X[:, i, 0] < r))
+    h = prob.h
+    # S[k-1, j] = h[k-1-j] (position row of S_k), k = 1..K
+    idx = np.arange(K)[:, None] - np.arange(K)[None, :]
+    Sp = np.where(idx >= 0, h[np.clip(idx, 0, None), 0], 0.0)
+    Gm = h[::-1]  # (K, 3): G[j] = h[K-1-j]
+    yKf = prob.y_free[-1]
+    A = np.vstack([Sp, np.eye(K), -np.eye(K)])
+    b = np.concatenate([prob.y_free[1:, 0] + d - r, np.full(2 * K, config.u_max)])
+    c = -2.0 * dt * prob.a - 2.0 * om * (Gm @ yKf)
+    const = dt * float(prob.a @ prob.a) + om * float(yKf @ yKf)
+    M = np.linalg.inv(dt / om * np.eye(3) + Gm.T @ Gm)
+
+    def Hinv(v: F64) -> F64:
+        return np.asarray((v - Gm @ (M @ (Gm.T @ v))) / (2.0 * dt))
+
+    def neg_dual(lam: F64) -> tuple[float, F64]:
+        w = c + A.T @ lam
+        Hw = Hinv(w)
+        val = const - 0.5 * float(w @ Hw) - float(lam @ b)
+        u = -Hw
+        return -val, -(A @ u - b)
+
+    res = scipy.optimize.minimize(
+        neg_dual, np.zeros(A.shape[0]), jac=True, method="L-BFGS-B",
+        bounds=[(0.0, None)] * A.shape[0],
+        options={"maxiter": 20000, "maxfun": 40000, "ftol": 1e-15, "gtol": 1e-12},
+    )
+    lam_qp = np.maximum(res.x, 0.0)
+    lb = -float(neg_dual(lam_qp)[0])
+    if not np.isfinite(lb) or lb > 1e12:
+        lb = float("inf")
+    starts = [np.clip(-Hinv(c + A.T @ lam_qp), -config.u_max, config.u_max)]
+    if mode_ == "terminal" and np.isfinite(lb):
+        # Lagrangian relaxation of the full (nonconvex) J: its inner minimum is a
+        # terminal-form best response with a shifted effort offset, solved globally.
+        W = Gm.T @ Gm / dt
+
+        def neg_lagr(lam: F64) -> tuple[float, F64]:
+            w = A.T @ lam
+            a2 = prob.a - w / (2.0 * dt)
+            br = terminal_best_response(W, yKf - Gm.T @ a2, om, prob.mu, prob.eps, prob.shift)
+            u = a2 + Gm @ br.lam / dt
+            val = br.cost + dt * float(prob.a @ prob.a - a2 @ a2) - float(lam @ b)
+            return -val, -(A @ u - b)
+
+        best = [lb, lam_qp]
+
+        def tracked(lam: F64) -> tuple[float, F64]:
+            v, gr = neg_lagr(np.maximum(lam, 0.0))
+            if -v > best[0]:
+                best[0], best[1] = -v, np.maximum(lam, 0.0)
+            return v, gr
+
+        scipy.optimize.minimize(
+            tracked, lam_qp, jac=True, method="L-BFGS-B", bounds=[(0.0, None)] * A.shape[0],
+            options={"maxiter": 300, "ftol": 1e-14, "gtol": 1e-12},
+        )
+        lb = float(best[0])
+        w = A.T @ best[1]
+        a2 = prob.a - w / (2.0 * dt)
+        br = terminal_best_response(W, yKf - Gm.T @ a2, om, prob.mu, prob.eps, prob.shift)
+        starts.append(np.clip(a2 + Gm @ br.lam / dt, -config.u_max, config.u_max))
+    ub = float("nan")
+    if np.isfinite(lb):
+        cons = {"type": "ineq", "fun": lambda u: b[:K] - Sp @ u, "jac": lambda u: -Sp}
+        for u0 in starts:
+            sol = scipy.optimize.minimize(
+                lambda u: prob.cost_grad(u), u0, jac=True, method="SLSQP",
+                bounds=[(-config.u_max, config.u_max)] * K, constraints=[cons],
+                options={"maxiter": 500, "ftol": 1e-12},
+            )
+            if np.all(b[:K] - Sp @ sol.x >= -1e-9) and not float(sol.fun) >= ub:
+                ub = float(sol.fun)
+    return CollisionCertificate(
+        vehicle=i, pi=float(pi), lower_bound=lb, upper_bound=ub,
+        certified=bool(lb > pi), collides=collides,
+    )
