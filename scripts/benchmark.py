@@ -62,19 +62,27 @@ def _mean_call(fn: Callable[[], Any], budget_s: float) -> float:
             return dt / n
 
 
+def interleaved(
+    fns: dict[Any, Callable[[], Any]], budget_s: float, repeats: int, warmup: int = 3
+) -> dict[Any, float]:
+    """``per_call`` of each fn with their repeats interleaved round-robin (a, b, ..., a,
+    b, ...), so that a slow spell of a shared machine hits every side of a ratio alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    best = {k: float("inf") for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            best[k] = min(best[k], _mean_call(fn, budget_s))
+    return best
+
+
 def paired(
     a: Callable[[], Any], b: Callable[[], Any], budget_s: float, repeats: int, warmup: int = 3
 ) -> tuple[float, float]:
-    """``per_call`` of a and b with their repeats interleaved (a, b, a, b, ...), so that
-    a slow spell of the machine hits both sides of a ratio alike."""
-    for _ in range(warmup):
-        a()
-        b()
-    ta, tb = [], []
-    for _ in range(repeats):
-        ta.append(_mean_call(a, budget_s))
-        tb.append(_mean_call(b, budget_s))
-    return min(ta), min(tb)
+    """:func:`interleaved` of two functions."""
+    t = interleaved({0: a, 1: b}, budget_s, repeats, warmup)
+    return t[0], t[1]
 
 
 @dataclass
@@ -170,15 +178,16 @@ def numpy_floor_steps(batch: int, n: int) -> dict[str, Callable[[], Any]]:
     return {"(B, N+1, 3)": floor3, "(B (N+1), 3)": floor2}
 
 
-def core_pieces(env: Any, budget: float, reps: int) -> tuple[float, float]:
-    """Seconds per call of the core's ``sim.step`` and ``sim.observe`` on the env's
-    current batch (to split a vector-env step into core and adapter time)."""
+def breakdown(env: Any, step: Callable[[], Any], budget: float, reps: int) -> dict[str, float]:
+    """Seconds per call of the env's step and of the core's ``sim.step`` and
+    ``sim.observe`` on its batch, interleaved (to split a step into core and adapter)."""
     from platoon_env import sim
 
     model, state = env.batch.model, env.batch.state
     u0 = np.zeros(state.u_prev[:, 1:].shape)
-    return (per_call(lambda: sim.step(model, state, u0), budget, reps),
-            per_call(lambda: sim.observe(model, state), budget, reps))
+    return interleaved({"env.step": step,
+                        "sim.step": lambda: sim.step(model, state, u0),
+                        "sim.observe": lambda: sim.observe(model, state)}, budget, reps)
 
 
 def vmas_step(batch: int) -> Callable[[], Any] | None:
@@ -282,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", action="store_true", help="print cProfile tops too")
     ap.add_argument("--batch", type=int, default=16384, help="batch of the vector rows")
     ap.add_argument("--scaling-batch", type=int, default=None,
-                    help="fixed batch of the N sweep (default 256; 64 with --quick)")
+                    help="fixed batch of the N sweep (default 64)")
     ap.add_argument("--json", type=str, default=None, help="also write results to this file")
     ap.add_argument("--rss-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -291,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     budget, reps = (0.25, 3) if args.quick else (1.0, 5)
-    sweep_batch = args.scaling_batch or (64 if args.quick else 256)
+    sweep_batch = args.scaling_batch or 64
     B = args.batch
     raw: dict[str, Any] = {}
     rows: list[Row] = []
@@ -334,12 +343,11 @@ def main(argv: list[str] | None = None) -> int:
                     f"floor layout {floor_layout}"))
     # where the vector step's time goes (core pieces, same batch)
 
-    t_core, t_obs = core_pieces(env_b, budget, vb_reps)
-    raw["breakdown_ms"] = {"env.step": 1e3 * t_vec, "sim.step": 1e3 * t_core,
-                           "sim.observe": 1e3 * t_obs,
-                           "adapter (actions, reward sum, infos)":
-                               1e3 * (t_vec - t_core - t_obs),
-                           "numpy floor": 1e3 * t_floor}
+    parts = breakdown(env_b, step_b, budget, vb_reps)
+    raw["breakdown_ms"] = {k: 1e3 * v for k, v in parts.items()}
+    raw["breakdown_ms"]["adapter (actions, reward sum, infos)"] = 1e3 * (
+        parts["env.step"] - parts["sim.step"] - parts["sim.observe"])
+    raw["breakdown_ms"]["numpy floor"] = 1e3 * t_floor
     if args.profile:
         profiles.append(f"PlatoonVectorEnv.step, B={B}, N=4\n" + profile(step_b, 100))
     vm = vmas_step(B)
@@ -367,21 +375,19 @@ def main(argv: list[str] | None = None) -> int:
     del step_b, env_b
 
     # 3. scaling in N ----------------------------------------------------------
-    sweep: dict[int, float] = {}
-    for n in SCALING_N:
-        fn, env_n = vector_env_step(sweep_batch, n)
-        sweep[n] = per_call(fn, budget, reps)
-        del fn, env_n
+    sweep_fns = {n: vector_env_step(sweep_batch, n)[0] for n in SCALING_N}
+    sweep: dict[int, float] = interleaved(sweep_fns, budget / 2, 2 * reps)
+    del sweep_fns
     raw["scaling_batch"] = sweep_batch
     raw["scaling_ms_per_step"] = {n: 1e3 * t for n, t in sweep.items()}
     raw["scaling_vehicle_steps_per_s"] = {n: sweep_batch * n / t for n, t in sweep.items()}
     # linear growth: the cost per vehicle-step stays flat once the per-call overhead
-    # (which dominates at N = 1 and 4) is amortised
+    # (which dominates up to N = 16 at this batch) is amortised
     per_vehicle = {n: sweep[n] / (sweep_batch * n) for n in SCALING_N}
-    big = [per_vehicle[n] for n in SCALING_N if n >= 16]
+    big = [per_vehicle[n] for n in SCALING_N if n >= 64]
     spread = max(big) / min(big)
     raw["scaling_ns_per_vehicle_step"] = {n: 1e9 * c for n, c in per_vehicle.items()}
-    raw["scaling_per_vehicle_cost_spread_n_ge_16"] = spread
+    raw["scaling_per_vehicle_cost_spread_n_ge_64"] = spread
 
     # 4. peak RSS ---------------------------------------------------------------
     rss = measure_rss(B)
@@ -414,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
         prev = f"{sweep[n] / sweep[n // 4]:.1f}" if n // 4 in sweep else "-"
         print(f"| {n} | {sweep[n] / sweep[1]:.1f} | {prev} | {vs[n] / vs[1024]:.2f} |")
     print()
-    print(f"Cost per vehicle-step for N >= 16: max / min = {spread:.2f} (1.00 = exactly linear)")
+    print(f"Cost per vehicle-step for N >= 64: max / min = {spread:.2f} (1.00 = exactly linear)")
     print()
     print("Raw rates on this machine (context for the ratios):")
     print()
