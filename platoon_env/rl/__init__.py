@@ -1,0 +1,49 @@
+"""Reinforcement learning on the platoon game with stable-baselines3 (the ``rl`` extra).
+
+``import platoon_env`` never imports this subpackage; importing ``platoon_env.rl`` is
+cheap too (its names load on first use), so a command line can build its parser
+without torch.
+
+* :func:`train` / :class:`TrainConfig` (:mod:`platoon_env.rl.train`): PPO, SAC or TD3,
+  one actor shared by every follower, on :class:`platoon_env.vector.PlatoonSB3VecEnv`.
+* :func:`load_policy` / :class:`SB3Policy` (:mod:`platoon_env.rl.policy`): a saved agent
+  as a joint policy with the baselines' interface (``reset(env)``, ``act(obs)``).
+* :class:`BestResponseEnv` / :func:`train_best_response`
+  (:mod:`platoon_env.rl.best_response`): one vehicle learned, the others running a
+  baseline.
+* :func:`shipped_model_path`: the small PPO agent shipped in ``platoon_env/assets``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "TrainConfig": "platoon_env.rl.train",
+    "TrainResult": "platoon_env.rl.train",
+    "train": "platoon_env.rl.train",
+    "evaluate_batched": "platoon_env.rl.train",
+    "make_training_env": "platoon_env.rl.train",
+    "SB3Policy": "platoon_env.rl.policy",
+    "ObsNormalizer": "platoon_env.rl.policy",
+    "load_policy": "platoon_env.rl.policy",
+    "shipped_model_path": "platoon_env.rl.policy",
+    "BestResponseEnv": "platoon_env.rl.best_response",
+    "BRConfig": "platoon_env.rl.best_response",
+    "train_best_response": "platoon_env.rl.best_response",
+    "LQPotential": "platoon_env.rl.shaping",
+    "VecLQShaping": "platoon_env.rl.shaping",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'platoon_env.rl' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

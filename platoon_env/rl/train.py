@@ -1,0 +1,570 @@
+"""Training stable-baselines3 agents (PPO, SAC, TD3) with one policy shared by all
+followers, on :class:`platoon_env.vector.PlatoonSB3VecEnv` (every follower of every
+platoon is one SB3 sub-env).
+
+The environment stack, inside out::
+
+    PlatoonSB3VecEnv(num_platoons, config')   per-follower obs (12,), action (1,) in [-1, 1]
+    VecMonitor(info_keywords=("pi",))          episode return (= -J_i) and J_i logged
+    VecLQShaping                               (reward="lq_shaped") LQ cost-to-go potential
+    VecNormalize                               running obs (and reward) normalisation
+
+where ``config'`` is the scenario with ``action_scale="normalized"``, ``u_max`` = the
+agent's ``action_bound`` and the reward mode the shaping needs. Evaluation (periodic, on
+held-out seeds, and in :mod:`platoon_env.evaluation`) always uses the *unmodified*
+scenario and the PI J_i from the env, whatever the reward used for training.
+
+A run directory holds ``model.zip`` + ``model.json`` (the final agent, loadable with
+:func:`platoon_env.rl.load_policy`), ``best.zip`` + ``best.json`` (best periodic
+evaluation), ``vecnormalize.pkl`` (for resuming), ``train_config.json`` (the run's full
+config: training settings, the scenario's config, the command line, versions),
+``result.json`` (time, throughput, final evaluation), ``evaluations.csv``,
+``checkpoints/`` and ``tb/`` (TensorBoard).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
+
+from platoon_env.config import PlatoonConfig, make_config
+from platoon_env.rl.policy import ObsNormalizer, SB3Policy, algo_class, read_bundle_meta
+from platoon_env.rl.shaping import VecLQShaping
+from platoon_env.vector import PlatoonBatch, sb3_vec_env
+
+F64 = NDArray[np.float64]
+REWARDS = ("lq_shaped", "shaped", "terminal")
+
+#: Held-out seeds of the periodic evaluation during training (training platoons use
+#: generators seeded seed .. seed + n_platoons - 1).
+DEFAULT_EVAL_SEEDS = tuple(range(20_000, 20_020))
+
+#: Algorithm defaults (the shipped settings for PPO); ``TrainConfig.hyperparams``
+#: overrides any of them.
+DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_steps": 100,  # one full episode (K = 100) per sub-env per rollout
+        "batch_size": 6400,
+        "n_epochs": 10,
+        "gamma": 1.0,  # the return is -J_i exactly: no discounting
+        "gae_lambda": 1.0,  # Monte Carlo advantages: the critic is biased early on
+        "learning_rate": 5e-4,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "vf_coef": 0.5,
+        "max_grad_norm": 0.5,
+    },
+    "sac": {
+        "learning_rate": 3e-4,
+        "buffer_size": 1_000_000,
+        "batch_size": 1024,
+        "gamma": 0.99,
+        "tau": 0.005,
+        "train_freq": 1,
+        "gradient_steps": 4,
+        "learning_starts": 10_000,
+    },
+    "td3": {
+        "learning_rate": 3e-4,
+        "buffer_size": 1_000_000,
+        "batch_size": 1024,
+        "gamma": 0.99,
+        "tau": 0.005,
+        "train_freq": 1,
+        "gradient_steps": 4,
+        "learning_starts": 10_000,
+        "action_noise_sigma": 0.1,
+    },
+}
+
+DEFAULT_POLICY_KWARGS: dict[str, dict[str, Any]] = {
+    "ppo": {"net_arch": [64, 64], "log_std_init": -1.0, "activation_fn": "tanh"},
+    "sac": {"net_arch": [64, 64], "activation_fn": "relu"},
+    "td3": {"net_arch": [64, 64], "activation_fn": "relu"},
+}
+
+DEFAULT_PLATOONS = {"ppo": 64, "sac": 8, "td3": 8}
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a training run (saved as ``train_config.json``).
+
+    Attributes:
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        scenario: a preset name (:func:`platoon_env.config.make_config`).
+        scenario_overrides: config-field overrides of the scenario.
+        total_timesteps: SB3 timesteps (one per follower and env step).
+        seed: the run's seed (``PPO(seed=...)``; platoon b uses seed + b).
+        n_platoons: platoons in the VecEnv (sub-envs = n_platoons * N); ``None``: the
+            algorithm's default.
+        action_bound: the agent's actuator bound [m/s^2]: u = action_bound * a for the
+            actor's action a in [-1, 1] (capped at the scenario's u_max).
+        reward: ``"lq_shaped"`` (terminal-mode rewards + the LQ cost-to-go potential of
+            :mod:`platoon_env.rl.shaping`), ``"shaped"`` (the env's own potential) or
+            ``"terminal"``. All three have the same optimal policies.
+        normalize_obs, normalize_reward: VecNormalize settings.
+        hyperparams: algorithm keyword arguments over :data:`DEFAULT_HYPERPARAMS`.
+        policy_kwargs: over :data:`DEFAULT_POLICY_KWARGS` (``activation_fn`` by name).
+        lr_schedule: ``"linear"`` (to 0 at the end) or ``"constant"``.
+        eval_seeds: held-out seeds of the periodic evaluation.
+        eval_freq: timesteps between evaluations (0: only at the end).
+        checkpoint_freq: timesteps between checkpoints (0: none).
+        torch_threads: ``torch.set_num_threads`` for the run.
+    """
+
+    algo: str = "ppo"
+    scenario: str = "paper_random"
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    total_timesteps: int = 20_000_000
+    seed: int = 0
+    n_platoons: int | None = None
+    action_bound: float = 5.0
+    reward: str = "lq_shaped"
+    normalize_obs: bool = True
+    normalize_reward: bool = True
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    lr_schedule: str = "linear"
+    eval_seeds: Sequence[int] = DEFAULT_EVAL_SEEDS
+    eval_freq: int = 2_000_000
+    checkpoint_freq: int = 5_000_000
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        self.algo = self.algo.lower()
+        algo_class(self.algo)  # validates the name
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        if self.lr_schedule not in ("linear", "constant"):
+            raise ValueError(
+                f"lr_schedule must be 'linear' or 'constant', got {self.lr_schedule!r}"
+            )
+        if int(self.total_timesteps) < 1:
+            raise ValueError(f"total_timesteps must be >= 1, got {self.total_timesteps!r}")
+        if not float(self.action_bound) > 0:
+            raise ValueError(f"action_bound must be > 0, got {self.action_bound!r}")
+        self.total_timesteps = int(self.total_timesteps)
+        self.eval_seeds = [int(s) for s in self.eval_seeds]
+        unknown = set(self.hyperparams) - set(DEFAULT_HYPERPARAMS[self.algo]) - {
+            "target_policy_noise", "target_noise_clip", "policy_delay", "ent_coef",
+            "target_entropy", "use_sde", "sde_sample_freq", "normalize_advantage",
+            "clip_range_vf", "target_kl", "optimize_memory_usage", "target_update_interval",
+        }
+        if unknown:
+            raise ValueError(f"unknown {self.algo} hyperparameters {sorted(unknown)}; known: "
+                             f"{sorted(DEFAULT_HYPERPARAMS[self.algo])}")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def platoons(self) -> int:
+        return int(self.n_platoons or DEFAULT_PLATOONS[self.algo])
+
+    def scenario_config(self) -> PlatoonConfig:
+        """The scenario as evaluated (unmodified preset + overrides)."""
+        return make_config(self.scenario, **self.scenario_overrides)
+
+    def bound(self) -> float:
+        return float(min(self.action_bound, self.scenario_config().u_max))
+
+    def training_config(self) -> PlatoonConfig:
+        """The scenario as the agent is trained on (normalised actions of its bound)."""
+        mode = "shaped" if self.reward == "shaped" else "terminal"
+        return self.scenario_config().replace(
+            action_scale="normalized", u_max=self.bound(), reward_mode=mode
+        )
+
+    def algo_kwargs(self) -> dict[str, Any]:
+        hp = dict(DEFAULT_HYPERPARAMS[self.algo])
+        hp.update(self.hyperparams)
+        return hp
+
+    def full_policy_kwargs(self) -> dict[str, Any]:
+        pk = dict(DEFAULT_POLICY_KWARGS[self.algo])
+        pk.update(self.policy_kwargs)
+        return pk
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["eval_seeds"] = list(self.eval_seeds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown training settings {sorted(unknown)}; known: {sorted(names)}")
+        return cls(**dict(d))
+
+
+# ---------------------------------------------------------------------- pieces
+class LinearSchedule:
+    """Learning rate decaying linearly to 0 (picklable, unlike a lambda in a closure)."""
+
+    def __init__(self, initial: float) -> None:
+        self.initial = float(initial)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * progress_remaining
+
+
+def _activation(name: Any) -> Any:
+    import torch
+
+    if not isinstance(name, str):
+        return name
+    table = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU,
+             "gelu": torch.nn.GELU, "silu": torch.nn.SiLU}
+    try:
+        return table[name.lower()]
+    except KeyError:
+        raise ValueError(f"unknown activation {name!r}; known: {sorted(table)}") from None
+
+
+def make_training_env(tc: TrainConfig) -> VecNormalize:
+    """The VecEnv stack of the module docstring (not yet reset)."""
+    cfg = tc.training_config()
+    base = sb3_vec_env(num_platoons=tc.platoons, config=cfg)
+    venv: VecEnv = VecMonitor(base, info_keywords=("pi",))
+    if tc.reward == "lq_shaped":
+        vehicle = np.arange(base.num_envs) % cfg.n_followers
+        venv = VecLQShaping(venv, cfg, vehicle)
+    return VecNormalize(venv, norm_obs=tc.normalize_obs, norm_reward=tc.normalize_reward,
+                        gamma=float(tc.algo_kwargs().get("gamma", 1.0)))
+
+
+def make_model(tc: TrainConfig, venv: VecEnv, tensorboard_log: str | None) -> Any:
+    """A fresh SB3 model for the run."""
+    cls = algo_class(tc.algo)
+    hp = tc.algo_kwargs()
+    lr = float(hp.pop("learning_rate"))
+    pk = tc.full_policy_kwargs()
+    if "activation_fn" in pk:
+        pk["activation_fn"] = _activation(pk["activation_fn"])
+    sigma = hp.pop("action_noise_sigma", None)
+    if sigma is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        hp["action_noise"] = NormalActionNoise(np.zeros(1), float(sigma) * np.ones(1))
+    return cls(
+        "MlpPolicy", venv,
+        learning_rate=LinearSchedule(lr) if tc.lr_schedule == "linear" else lr,
+        policy_kwargs=pk, seed=tc.seed, tensorboard_log=tensorboard_log, verbose=0,
+        device="cpu", **hp,
+    )
+
+
+def policy_from_model(model: Any, venv: VecNormalize | None, tc: TrainConfig,
+                      name: str | None = None) -> SB3Policy:
+    """The current model as a joint policy with frozen observation statistics."""
+    norm = (ObsNormalizer.from_vec_normalize(venv)
+            if venv is not None and venv.norm_obs else None)
+    return SB3Policy(model, tc.bound(), norm, config=tc.scenario_config(),
+                     name=name or tc.algo)
+
+
+# ---------------------------------------------------------------------- evaluation
+def evaluate_batched(policy: SB3Policy, config: PlatoonConfig, seeds: Sequence[int]) -> dict[
+    str, F64
+]:
+    """Deterministic episodes of a shared-actor policy on ``seeds``, all at once.
+
+    Platoon b is exactly the ParallelEnv reset with seed ``seeds[b]`` (the vector env's
+    seeding contract), so the PI values equal :func:`platoon_env.evaluation.rollout`'s
+    up to the float32 rounding of the actions that the ParallelEnv's action dict adds.
+    Returns ``pi`` (S, N), ``min_gap`` (S, N), ``collided`` (S, N).
+    """
+    seeds = [int(s) for s in seeds]
+    batch = PlatoonBatch(config, len(seeds))
+    batch.seed(seeds, np.arange(len(seeds)))
+    batch.reset()
+    n = config.n_followers
+    for _ in range(config.n_steps):
+        obs = batch.observe()  # (S, N, 12)
+        u = policy.inputs(obs.reshape(-1, obs.shape[-1])).reshape(len(seeds), n)
+        batch.step(np.clip(u, -config.u_max, config.u_max))
+    s = batch.state
+    assert s is not None
+    return {
+        "pi": s.effort + s.terminal + s.collision_cost + s.penalty,
+        "min_gap": s.min_gap.copy(),
+        "collided": s.collided.copy(),
+    }
+
+
+class SeedEvalCallback(BaseCallback):
+    """Every ``eval_freq`` timesteps: deterministic evaluation on held-out seeds (mean
+    J_i, logged to TensorBoard under ``eval/``), the best agent saved as a bundle."""
+
+    def __init__(self, tc: TrainConfig, out_dir: Path, extra_meta: Mapping[str, Any]) -> None:
+        super().__init__()
+        self.tc = tc
+        self.out = out_dir
+        self.config = tc.scenario_config()
+        self.extra = dict(extra_meta)
+        self.best = np.inf
+        self.last_eval = 0
+        self.seconds = 0.0  # all evaluations
+        self.inside_seconds = 0.0  # those run inside model.learn
+        self.history: list[dict[str, Any]] = []
+        self.csv_path = out_dir / "evaluations.csv"
+
+    def _on_training_start(self) -> None:
+        self.last_eval = self.num_timesteps
+        if self.csv_path.exists():
+            with self.csv_path.open() as fh:
+                rows = list(csv.DictReader(fh))
+            if rows:
+                self.best = min(float(r["J_mean"]) for r in rows)
+
+    def _on_step(self) -> bool:
+        if self.tc.eval_freq > 0 and self.num_timesteps - self.last_eval >= self.tc.eval_freq:
+            self.last_eval = self.num_timesteps
+            t0 = time.perf_counter()
+            self.run_eval()
+            self.inside_seconds += time.perf_counter() - t0
+        return True
+
+    def run_eval(self) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        venv = self.model.get_vec_normalize_env()
+        policy = policy_from_model(self.model, venv, self.tc)
+        res = evaluate_batched(policy, self.config, self.tc.eval_seeds)
+        J = res["pi"].mean(axis=0)
+        rec: dict[str, Any] = {
+            "timesteps": int(self.num_timesteps),
+            "J_mean": float(J.mean()),
+            **{f"J_{i + 1}": float(v) for i, v in enumerate(J)},
+            "collision_rate": float(res["collided"].any(axis=1).mean()),
+            "min_gap": float(res["min_gap"].min()),
+        }
+        for k, v in rec.items():
+            if k != "timesteps":
+                self.logger.record(f"eval/{k}", v)
+        self.logger.dump(self.num_timesteps)
+        new = not self.csv_path.exists()
+        with self.csv_path.open("a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rec))
+            if new:
+                w.writeheader()
+            w.writerow(rec)
+        if rec["J_mean"] < self.best:
+            self.best = rec["J_mean"]
+            policy.save(self.out / "best.zip", extra={**self.extra, "evaluation": rec})
+        self.history.append(rec)
+        self.seconds += time.perf_counter() - t0
+        return rec
+
+
+class CheckpointBundleCallback(BaseCallback):
+    """Every ``freq`` timesteps: ``checkpoints/step_<n>.zip`` + ``.json`` (a loadable
+    agent) + ``.vecnormalize.pkl`` (what ``--resume`` needs)."""
+
+    def __init__(self, tc: TrainConfig, out_dir: Path, extra_meta: Mapping[str, Any]) -> None:
+        super().__init__()
+        self.tc = tc
+        self.dir = out_dir / "checkpoints"
+        self.extra = dict(extra_meta)
+        self.last = 0
+
+    def _on_training_start(self) -> None:
+        self.last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        freq = self.tc.checkpoint_freq
+        if freq > 0 and self.num_timesteps - self.last >= freq:
+            self.last = self.num_timesteps
+            save_run_state(self.model, self.tc, self.dir / f"step_{self.num_timesteps}",
+                           self.extra)
+        return True
+
+
+class ThroughputCallback(BaseCallback):
+    """Wall time inside ``model.learn`` and the timesteps it collected."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.t0 = 0.0
+        self.seconds = 0.0
+        self.start_steps = 0
+        self.steps = 0
+
+    def _on_training_start(self) -> None:
+        self.t0 = time.perf_counter()
+        self.start_steps = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.seconds = time.perf_counter() - self.t0
+        self.steps = self.num_timesteps - self.start_steps
+
+
+def save_run_state(model: Any, tc: TrainConfig, stem: Path, extra: Mapping[str, Any]) -> Path:
+    """Bundle ``<stem>.zip`` + ``.json`` and the VecNormalize statistics
+    ``<stem>.vecnormalize.pkl``."""
+    venv = model.get_vec_normalize_env()
+    policy = policy_from_model(model, venv, tc)
+    path = policy.save(stem.with_suffix(".zip") if stem.suffix != ".zip" else stem,
+                       extra={**extra, "timesteps": int(model.num_timesteps)})
+    if venv is not None:
+        venv.save(str(path.with_suffix(".vecnormalize.pkl")))
+    return path
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import pettingzoo
+    import stable_baselines3
+    import torch
+
+    import platoon_env
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gymnasium.__version__,
+        "pettingzoo": pettingzoo.__version__,
+        "platoon_env": platoon_env.__version__,
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPU(s)",
+    }
+
+
+# ---------------------------------------------------------------------- train
+@dataclass
+class TrainResult:
+    """What :func:`train` returns (and writes to ``result.json``)."""
+
+    out_dir: Path
+    model_path: Path
+    best_path: Path | None
+    timesteps: int
+    learn_seconds: float
+    eval_seconds: float
+    steps_per_second: float  # inside model.learn, evaluation callbacks excluded
+    steps_per_second_total: float  # inside model.learn, everything included
+    final_eval: dict[str, Any]
+    evaluations: list[dict[str, Any]]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k in ("out_dir", "model_path", "best_path"):
+            d[k] = None if d[k] is None else str(d[k])
+        return d
+
+
+def train(
+    tc: TrainConfig,
+    out_dir: str | os.PathLike[str],
+    *,
+    resume: str | os.PathLike[str] | None = None,
+    progress_bar: bool = True,
+    command: str | None = None,
+    verbose: bool = True,
+) -> TrainResult:
+    """Train an agent as configured by ``tc`` into ``out_dir`` (module docstring).
+
+    Args:
+        tc: the run's settings.
+        out_dir: the run directory (created).
+        resume: a checkpoint ``.zip`` (with its ``.vecnormalize.pkl``) or a run
+            directory (its ``model.zip``); training continues to ``tc.total_timesteps``.
+        progress_bar: SB3's progress bar (tqdm + rich).
+        command: the command line to record (default: ``sys.argv``).
+    """
+    import torch
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(int(tc.torch_threads))
+    command = command or " ".join([Path(sys.executable).name, *sys.argv])
+    meta = {
+        "train_config": tc.to_dict(),
+        "scenario_config": tc.scenario_config().to_dict(),
+        "training_env_config": tc.training_config().to_dict(),
+        "command": command,
+        "versions": versions(),
+    }
+    (out / "train_config.json").write_text(json.dumps(meta, indent=1))
+    venv = make_training_env(tc)
+    tb = str(out / "tb")
+    if resume is not None:
+        rpath = Path(resume)
+        if rpath.is_dir():
+            rpath = rpath / "model.zip"
+        pkl = rpath.with_suffix(".vecnormalize.pkl")
+        if not pkl.exists():
+            pkl = rpath.parent / "vecnormalize.pkl"
+        if not pkl.exists():
+            raise FileNotFoundError(f"no VecNormalize statistics next to {rpath}")
+        venv = VecNormalize.load(str(pkl), venv.venv)
+        venv.training = True
+        model = algo_class(tc.algo).load(rpath, env=venv, device="cpu", tensorboard_log=tb)
+        done = int(model.num_timesteps)
+        # reproducible continuation (not bit-identical to an uninterrupted run: the
+        # envs restart their episodes from fresh generators)
+        model.set_random_seed(tc.seed + done)
+        meta["resumed_from"] = {"path": str(rpath), "timesteps": done,
+                                "meta": read_bundle_meta(rpath).get("timesteps")}
+        if verbose:
+            print(f"resuming {rpath} at {done} timesteps", flush=True)
+    else:
+        model = make_model(tc, venv, tb)
+        done = 0
+    remaining = tc.total_timesteps - done
+    evaluator = SeedEvalCallback(tc, out, meta)
+    thr = ThroughputCallback()
+    callbacks = CallbackList([thr, evaluator, CheckpointBundleCallback(tc, out, meta)])
+    if verbose:
+        n_envs = venv.num_envs
+        print(f"training {tc.algo.upper()} on {tc.scenario} ({n_envs} sub-envs = "
+              f"{tc.platoons} platoons x {tc.training_config().n_followers} followers) for "
+              f"{remaining} timesteps -> {out}", flush=True)
+    if remaining > 0:
+        model.learn(remaining, callback=callbacks, progress_bar=progress_bar,
+                    reset_num_timesteps=resume is None, tb_log_name="run")
+    final = evaluator.run_eval()
+    model_path = save_run_state(model, tc, out / "model", meta)
+    # the run-level VecNormalize statistics, for --resume <out_dir>
+    venv.save(str(out / "vecnormalize.pkl"))
+    learn_s = thr.seconds
+    steps = thr.steps
+    inside_eval = evaluator.inside_seconds
+    result = TrainResult(
+        out_dir=out,
+        model_path=model_path,
+        best_path=(out / "best.zip") if (out / "best.zip").exists() else None,
+        timesteps=int(model.num_timesteps),
+        learn_seconds=learn_s,
+        eval_seconds=evaluator.seconds,
+        steps_per_second=steps / max(learn_s - inside_eval, 1e-9) if steps else 0.0,
+        steps_per_second_total=steps / max(learn_s, 1e-9) if steps else 0.0,
+        final_eval=final,
+        evaluations=evaluator.history,
+    )
+    (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
+    if verbose:
+        print(f"done: {steps} timesteps in {learn_s:.1f} s inside learn() "
+              f"({result.steps_per_second_total:.0f} steps/s; "
+              f"{result.steps_per_second:.0f} steps/s without evaluation); held-out "
+              f"mean J = {final['J_mean']:.4g}; saved {model_path}", flush=True)
+    return result
+
