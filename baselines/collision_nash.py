@@ -76,7 +76,7 @@ equilibrium of the quadratic game (mode "off"); with ``global_search`` a forward
 then re-solves each vehicle's best response from several starts (the quadratic and
 terminal-form best responses, a = u_{i-1}, softer/stiffer omega) and keeps the lowest
 local minimum. Global optimality of the K-dim nonconvex problem is *not* certified;
-:func:`nash_conv` measures it with an independent optimiser.
+:func:`independent_nash_conv` measures it with an independent optimiser.
 
 The first-order residual reported is ``max_k |dJ_i/du_{i,k}| / (2 dt)`` [m/s^2], the
 violation of the stationarity equation u_i = a_i + (1/(2dt)) (...) in control units.
@@ -92,8 +92,10 @@ from typing import Any, Literal
 
 import numpy as np
 import scipy.optimize
+import scipy.signal
 from numpy.typing import NDArray
 
+from baselines.base import PlanPolicy
 from platoon_env import game
 from platoon_env.config import PlatoonConfig
 from platoon_env.dynamics import (
@@ -118,7 +120,9 @@ __all__ = [
     "SolutionPlan",
     "best_response_lbfgs",
     "collision_free_bound",
-    "nash_conv",
+    "first_order_residual",
+    "IndependentNashConv",
+    "independent_nash_conv",
     "pi_of_controls",
     "solve_collision_nash",
     "terminal_best_response",
@@ -978,6 +982,25 @@ def solve_collision_nash(
     )
 
 
+def first_order_residual(
+    config: PlatoonConfig,
+    x0: F64,
+    u_full: F64,
+    *,
+    mode: str | None = None,
+    effort: str | None = None,
+) -> F64:
+    """First-order residual (N,) ``max_k |dJ_i/du_{i,k}| / (2 dt)`` [m/s^2] of any
+    realised joint input sequence u_full (K, N+1) (leader first) from x0 (N+1, 3): how
+    far each vehicle is from stationarity of its PI given the others' inputs (0 at an
+    equilibrium; the same measure the solver reports)."""
+    mode_ = config.collision_avoidance if mode is None else mode
+    effort_ = config.effort if effort is None else effort
+    u_full = np.asarray(u_full, dtype=float)
+    g = _make_game(config, mode_, effort_, np.asarray(x0, dtype=float), 0, u_full[:, 0])
+    return _residuals(g, np.ascontiguousarray(u_full[:, 1:]))[0]
+
+
 def pi_of_controls(
     config: PlatoonConfig, X: F64, u: F64, u_leader: F64, mode: str, effort: str
 ) -> dict[str, F64]:
@@ -1002,6 +1025,9 @@ def _impulse(Ad: F64, Bd: F64, K: int) -> F64:
     return h
 
 
+_FFT_MIN = 128  # longer horizons convolve by FFT
+
+
 @dataclass(frozen=True)
 class _ConvProblem:
     """Vehicle i's PI as a function of its inputs alone, by convolution:
@@ -1019,7 +1045,10 @@ class _ConvProblem:
 
     def y(self, u: F64) -> F64:
         K = u.size
-        conv = np.stack([np.convolve(self.h[:, c], u)[:K] for c in range(3)], axis=1)
+        if K > _FFT_MIN:
+            conv = scipy.signal.fftconvolve(self.h, u[:, None], axes=0)[:K]
+        else:
+            conv = np.stack([np.convolve(self.h[:, c], u)[:K] for c in range(3)], axis=1)
         y = self.y_free.copy()
         y[1:] -= conv
         return y
@@ -1035,7 +1064,11 @@ class _ConvProblem:
         gy[-1] += 2.0 * self.omega * y[-1]
         K = u.size
         # dJ/du_j = -sum_{k>j} h[k-1-j] . gy[k]  (a correlation)
-        corr = sum(np.correlate(gy[1:, c], self.h[:, c], mode="full")[K - 1:] for c in range(3))
+        if K > _FFT_MIN:
+            corr = scipy.signal.fftconvolve(gy[1:], self.h[::-1], axes=0)[K - 1:2 * K - 1].sum(1)
+        else:
+            corr = sum(np.correlate(gy[1:, c], self.h[:, c], mode="full")[K - 1:]
+                       for c in range(3))
         grad = 2.0 * self.dt * (u - self.a) - np.asarray(corr)
         return J, grad
 
@@ -1105,11 +1138,11 @@ def best_response_lbfgs(
 
 
 @dataclass(frozen=True)
-class NashConvResult:
+class IndependentNashConv:
     """Per-vehicle exploitability of a joint input sequence (numerical, L-BFGS-B).
 
-    gains[i] = J_i(realised) - J_i(best response) (clipped at 0 in ``nash_conv``);
-    ``relative`` = nash_conv / sum_i |J_i|.
+    gains[i] = J_i(realised) - J_i(best response); ``nash_conv`` sums them clipped
+    at 0; ``relative`` = nash_conv / sum_i |J_i|.
     """
 
     pi: F64  # (N,)
@@ -1119,7 +1152,7 @@ class NashConvResult:
     relative: float
 
 
-def nash_conv(
+def independent_nash_conv(
     config: PlatoonConfig,
     X: F64,
     u_full: F64,
@@ -1129,7 +1162,7 @@ def nash_conv(
     starts: Sequence[Sequence[F64]] = (),
     n_random: int = 2,
     seed: int = 0,
-) -> NashConvResult:
+) -> IndependentNashConv:
     """NashConv of a realised joint input sequence u_full (K, N+1) with trajectory X.
 
     For each follower i the others' inputs are held at their realised values and
@@ -1152,7 +1185,7 @@ def nash_conv(
         )[0]
     gains = pi - br
     nc = float(np.sum(np.maximum(gains, 0.0)))
-    return NashConvResult(pi, br, gains, nc, nc / float(np.sum(np.abs(pi))))
+    return IndependentNashConv(pi, br, gains, nc, nc / float(np.sum(np.abs(pi))))
 
 
 # ============================================================================ policies
@@ -1188,13 +1221,7 @@ class SolutionPlan:
         return np.asarray(self.solution.dt * rate.sum(axis=0), dtype=float)
 
 
-def _policy_base() -> type:
-    from baselines.base import PlanPolicy
-
-    return PlanPolicy
-
-
-class CollisionNash(_policy_base()):  # type: ignore[misc]
+class CollisionNash(PlanPolicy):
     """The numerical open-loop Nash equilibrium of the collision-avoidance game as a
     baseline policy (:class:`baselines.base.PlanPolicy` interface).
 
@@ -1226,8 +1253,8 @@ class CollisionNash(_policy_base()):  # type: ignore[misc]
         self,
         config: PlatoonConfig,
         *,
-        mode: Mode | None = None,
-        effort: Effort | None = None,
+        mode: str | None = None,
+        effort: str | None = None,
         know_leader: bool = True,
         global_search: bool = True,
         resolve_global: bool = False,

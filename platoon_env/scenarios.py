@@ -35,6 +35,10 @@ paper's weights omega = (6, 3, 8, 5), mu = (12, 10, 1, 5) unless stated otherwis
 ``heterogeneous_lags``
     The paper example's initial state and weights with engine lags
     tau = (0.2, 0.5, 1.0, 1.5) s (leader 0.5 s) on dt = 0.1.
+``long_platoon``
+    The paper example tiled to N followers (default 50, ``n_followers=...``): follower i
+    has the initial gap, speed, acceleration and weights of the paper's follower
+    ((i - 1) mod 4) + 1, behind the paper's leader; dt = 0.1. For run-time benchmarks.
 
 The new scenarios use dt = 0.1 (K = 100 steps over T = 10 s), like ``paper_random``;
 pass ``dt=...`` to change it: the leader's profile is rebuilt on the new grid.
@@ -53,7 +57,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from platoon_env.config import PlatoonConfig, paper_example, paper_random
+from platoon_env.config import PAPER_INITIAL_STATE, PlatoonConfig, paper_example, paper_random
 
 #: The paper's follower weights (Section V).
 PAPER_OMEGA = (6.0, 3.0, 8.0, 5.0)
@@ -152,6 +156,27 @@ def heterogeneous_lags(**overrides: Any) -> PlatoonConfig:
     return paper_example(**base)
 
 
+def long_platoon(**overrides: Any) -> PlatoonConfig:
+    """The paper example tiled to ``n_followers`` followers (default 50)."""
+    n = int(overrides.pop("n_followers", 50))
+    x = np.array(PAPER_INITIAL_STATE)
+    gaps = x[:-1, 0] - x[1:, 0]
+    x0 = np.zeros((n + 1, 3))
+    x0[0] = x[0]
+    for i in range(1, n + 1):
+        j = (i - 1) % 4
+        x0[i] = x[1 + j]
+        x0[i, 0] = x0[i - 1, 0] - gaps[j]
+    base: dict[str, Any] = dict(
+        n_followers=n, tau=0.5, leader_tau=0.5, spacing=2.0, safe_distance=1.0,
+        omega=[PAPER_OMEGA[(i - 1) % 4] for i in range(1, n + 1)],
+        mu=[PAPER_MU[(i - 1) % 4] for i in range(1, n + 1)], horizon=10.0, dt=0.1,
+        initial_state=x0, name="long_platoon",
+    )
+    base.update(overrides)
+    return PlatoonConfig(**base)
+
+
 SCENARIOS: dict[str, Callable[..., PlatoonConfig]] = {
     "paper_example": paper_example,
     "paper_random": paper_random,
@@ -160,4 +185,5 @@ SCENARIOS: dict[str, Callable[..., PlatoonConfig]] = {
     "leader_accelerating": leader_accelerating,
     "stop_and_go": stop_and_go,
     "heterogeneous_lags": heterogeneous_lags,
+    "long_platoon": long_platoon,
 }

@@ -18,7 +18,7 @@ from baselines.collision_nash import (
     CollisionNashError,
     best_response_lbfgs,
     collision_free_bound,
-    nash_conv,
+    independent_nash_conv,
     solve_collision_nash,
     terminal_best_response,
 )
@@ -58,7 +58,8 @@ def _check_equilibrium(cfg, sol: cn.CollisionNashSolution, n_random: int = 1) ->
     x, u_full, pi, _ = _env_rollout(cfg, sol.u)
     np.testing.assert_allclose(x, sol.trajectory, rtol=0, atol=1e-9)
     np.testing.assert_allclose(pi, sol.pi, rtol=1e-10, atol=1e-10)
-    nc = nash_conv(cfg, x, u_full, mode=sol.mode, effort=sol.effort, n_random=n_random)
+    nc = independent_nash_conv(cfg, x, u_full, mode=sol.mode, effort=sol.effort,
+                               n_random=n_random)
     np.testing.assert_allclose(nc.pi, pi, rtol=1e-10, atol=1e-10)
     assert np.all(nc.gains >= -1e-9 * np.abs(pi))  # no start of L-BFGS does better ...
     assert nc.relative < NASHCONV_REL  # ... to 1e-6 relative
@@ -212,7 +213,7 @@ def test_best_response_lbfgs_beats_a_perturbed_equilibrium() -> None:
     u = sol.u.copy()
     u[:, 1] += 0.3 * np.sin(np.arange(cfg.n_steps))
     x, u_full, pi, _ = _env_rollout(cfg, u)
-    nc = nash_conv(cfg, x, u_full, n_random=0)
+    nc = independent_nash_conv(cfg, x, u_full, n_random=0)
     assert nc.gains[1] > 1e-3
     Jbr, ubr = best_response_lbfgs(cfg, 2, x, u_full, n_random=0)
     assert Jbr == pytest.approx(sol.pi[1], rel=1e-7)  # back to the equilibrium input

@@ -95,7 +95,7 @@ def test_heterogeneous_lags() -> None:
 @pytest.mark.parametrize("name,collides", [
     ("paper_example", False), ("paper_random", False), ("closing_in", True),
     ("leader_braking", True), ("leader_accelerating", True), ("stop_and_go", True),
-    ("heterogeneous_lags", False),
+    ("heterogeneous_lags", False), ("long_platoon", False),
 ])
 def test_does_the_quadratic_nash_collide(name: str, collides: bool) -> None:
     """The exact Nash of the collision-free PI (eq. cost), integrated in the env: the

@@ -1,0 +1,74 @@
+"""Run time of the collision-avoidance Nash solver for N = 4 and N = 50 followers at the
+paper's horizon T = 10 s.
+
+    .venv/bin/python scripts/bench_collision_solver.py            # dt = 0.1 and 0.01
+    .venv/bin/python scripts/bench_collision_solver.py --dt 0.1 --repeats 5
+
+Platoon: ``platoon_env.scenarios.long_platoon`` (the paper example tiled; N = 4 is the
+paper example itself). For each (N, dt, PI form, effort) it prints the best wall time of
+``--repeats`` calls of :func:`baselines.collision_nash.solve_collision_nash` (after one
+warm-up call that fills the per-config cache of the ZOH matrices), the outer
+iterations, the largest first-order residual, and, for the running form, the time
+without the multi-start global search. Single-threaded numpy is what it measures; set
+OMP_NUM_THREADS=1 for comparable numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+
+import numpy as np
+
+from baselines.collision_nash import CollisionNashSolution, solve_collision_nash
+from platoon_env.scenarios import long_platoon
+
+
+def _best(fn: Callable[[], CollisionNashSolution], repeats: int) -> tuple[
+    float, CollisionNashSolution
+]:
+    out = fn()  # warm-up (tables cache)
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, nargs="*", default=[4, 50])
+    p.add_argument("--dt", type=float, nargs="*", default=[0.1, 0.01])
+    p.add_argument("--efforts", nargs="*", default=["absolute", "relative"])
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args(argv)
+    print(f"# collision Nash solver run time (T = 10 s); python {platform.python_version()}, "
+          f"numpy {np.__version__}, {platform.processor() or platform.machine()}, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
+    print("| N | dt | K | PI form | effort | time [s] | outer iterations | max residual "
+          "[m/s^2] | time without global search [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for n in args.n:
+        for dt in args.dt:
+            for effort in args.efforts:
+                cfg = long_platoon(n_followers=n, dt=dt, effort=effort)
+                for mode in ("terminal", "running"):
+                    t, sol = _best(partial(solve_collision_nash, cfg, mode=mode),
+                                   args.repeats)
+                    extra = ""
+                    if mode == "running":
+                        t2, _ = _best(partial(solve_collision_nash, cfg, mode="running",
+                                              global_search=False), args.repeats)
+                        extra = f"{t2:.3f}"
+                    print(f"| {n} | {dt} | {cfg.n_steps} | {mode} | {effort} | {t:.3f} | "
+                          f"{sol.iterations} | {sol.residual:.1e} | {extra} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
