@@ -159,6 +159,21 @@ def test_record_episode_statistics_returns_minus_social_cost() -> None:
     assert np.array_equal(infos["episode"]["l"], [cfg.n_steps] * 2)
 
 
+def test_vector_env_render_and_bad_arguments() -> None:
+    env = gym.make_vec("platoon_env:Platoon-v0", num_envs=2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frames = env.render()
+    assert len(frames) == 2 and all(f.dtype == np.uint8 and f.ndim == 3 for f in frames)
+    with pytest.raises(ValueError, match="render_mode"):
+        PlatoonVectorEnv(num_envs=2, render_mode="human")
+    with pytest.raises(ValueError, match="num_platoons"):
+        PlatoonVectorEnv(num_envs=0)
+    with pytest.warns(UserWarning, match="unknown reset options"):
+        PlatoonVectorEnv(num_envs=1).reset(options={"bogus": 1})
+    with pytest.raises(RuntimeError, match="before reset"):
+        PlatoonVectorEnv(num_envs=1).step(np.zeros((1, 4), dtype=np.float32))
+
+
 # ---------------------------------------------------------------- parity with ParallelEnv
 def _parallel_envs(cfg: PlatoonConfig, B: int, seed: int) -> list[PlatoonParallelEnv]:
     envs = [PlatoonParallelEnv(cfg) for _ in range(B)]
