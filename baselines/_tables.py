@@ -26,7 +26,6 @@ import functools
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from platoon_env import dynamics
@@ -36,11 +35,35 @@ from platoon_env.dynamics import StepCoefficients
 F64 = NDArray[np.float64]
 
 
+def expm_batch(M: F64) -> F64:
+    """e^M for a stack of small matrices M (..., d, d), in numpy only.
+
+    Scaling and squaring with a degree-18 Taylor polynomial on M / 2^s, |M / 2^s|_1 <= 1/2
+    (truncation < 1e-22). Used instead of ``scipy.linalg.expm`` on stacks of 3x3 to 6x6
+    matrices, whose per-matrix BLAS calls are ~100x slower when the CPUs are shared.
+    """
+    M = np.asarray(M, dtype=float)
+    d = M.shape[-1]
+    norm = np.abs(M).sum(axis=-2).max(axis=-1)  # 1-norm per matrix
+    smax = int(np.ceil(np.log2(max(float(norm.max(initial=0.0)) / 0.5, 1.0))))
+    X = M / 2.0**smax
+    eye = np.broadcast_to(np.eye(d), M.shape)
+    E = eye.copy()
+    for j in range(18, 0, -1):
+        E = eye + (X @ E) / j
+    for _ in range(smax):
+        E = E @ E
+    return np.asarray(E, dtype=float)
+
+
 def gramian_batch(tau_a: float, tau_b: float, s: F64) -> F64:
     """int_0^s e^{(s-r)A_a} B_a B_b^T e^{(s-r)A_b^T} dr for an array of s: (len(s), 3, 3).
 
-    Van Loan's method, batched over s (as :func:`platoon_env.dynamics.cross_gramian`):
-    expm([[A_a, B_a B_b^T], [0, -A_b^T]] s) = [[., F12], [0, .]], result F12 e^{s A_b^T}.
+    Batched form of :func:`platoon_env.dynamics.cross_gramian`: Van Loan's block
+    exponential expm([[A_a, B_a B_b^T], [0, -A_b^T]] h) = [[., F12], [0, .]], W(h) =
+    F12 e^{h A_b^T}, on h = s / 2^n <= min(tau) / 2 (for larger h, F12 grows like
+    e^{h/tau} and the product loses ~1e-6 to cancellation), then n doublings
+    W(2h) = e^{hA_a} W(h) e^{hA_b^T} + W(h). Tested against mpmath quadrature.
     """
     s = np.asarray(s, dtype=float).reshape(-1)
     Aa, Ba = dynamics.continuous_matrices(tau_a)
@@ -49,11 +72,18 @@ def gramian_batch(tau_a: float, tau_b: float, s: F64) -> F64:
     M[:3, :3] = Aa
     M[:3, 3:] = np.outer(Ba, Bb)
     M[3:, 3:] = -Ab.T
-    E = scipy.linalg.expm(M[None] * s[:, None, None])
-    out: F64 = E[:, :3, 3:] @ np.swapaxes(dynamics.expA(tau_b, s), -1, -2)
+    smax = float(s.max()) if s.size else 0.0
+    n = max(0, int(np.ceil(np.log2(max(smax / (0.5 * min(tau_a, tau_b)), 1.0)))))
+    h = s / 2**n
+    E = expm_batch(M[None] * h[:, None, None])
+    W: F64 = E[:, :3, 3:] @ np.linalg.inv(E[:, 3:, 3:])  # F22^{-1} = e^{h A_b^T}
+    Ea, Eb = dynamics.expA(tau_a, h), dynamics.expA(tau_b, h)
+    for _ in range(n):
+        W = Ea @ W @ np.swapaxes(Eb, -1, -2) + W
+        Ea, Eb = Ea @ Ea, Eb @ Eb
     if tau_a == tau_b:
-        out = 0.5 * (out + np.swapaxes(out, -1, -2))
-    return out
+        W = 0.5 * (W + np.swapaxes(W, -1, -2))
+    return W
 
 
 def input_response(tau: float, s: F64) -> F64:

@@ -25,10 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
-from baselines._tables import GameTables, gramian_batch
+from baselines._tables import GameTables, expm_batch, gramian_batch
 from platoon_env import dynamics, game
 
 F64 = NDArray[np.float64]
@@ -40,7 +39,7 @@ def zoh_batch(tau: float, sigma: F64) -> tuple[F64, F64]:
     M = np.zeros((4, 4))
     M[:3, :3] = A
     M[:3, 3] = B
-    E = scipy.linalg.expm(M[None] * np.asarray(sigma, dtype=float).reshape(-1, 1, 1))
+    E = expm_batch(M[None] * np.asarray(sigma, dtype=float).reshape(-1, 1, 1))
     return E[:, :3, :3], E[:, :3, 3]
 
 
