@@ -4,7 +4,7 @@
 cheap too (its names load on first use), so a command line can build its parser
 without torch.
 
-* :func:`train` / :class:`TrainConfig` (:mod:`platoon_env.rl.train`): PPO, SAC or TD3,
+* :func:`train` / :class:`TrainConfig` (:mod:`platoon_env.rl.training`): PPO, SAC or TD3,
   one actor shared by every follower, on :class:`platoon_env.vector.PlatoonSB3VecEnv`.
 * :func:`load_policy` / :class:`SB3Policy` (:mod:`platoon_env.rl.policy`): a saved agent
   as a joint policy with the baselines' interface (``reset(env)``, ``act(obs)``).
@@ -20,11 +20,11 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "TrainConfig": "platoon_env.rl.train",
-    "TrainResult": "platoon_env.rl.train",
-    "train": "platoon_env.rl.train",
-    "evaluate_batched": "platoon_env.rl.train",
-    "make_training_env": "platoon_env.rl.train",
+    "TrainConfig": "platoon_env.rl.training",
+    "TrainResult": "platoon_env.rl.training",
+    "train": "platoon_env.rl.training",
+    "evaluate_batched": "platoon_env.rl.training",
+    "make_training_env": "platoon_env.rl.training",
     "SB3Policy": "platoon_env.rl.policy",
     "ObsNormalizer": "platoon_env.rl.policy",
     "load_policy": "platoon_env.rl.policy",

@@ -260,7 +260,7 @@ def train_best_response(
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
 
     from platoon_env.rl.policy import ObsNormalizer, SB3Policy
-    from platoon_env.rl.train import LinearSchedule, _activation
+    from platoon_env.rl.training import LinearSchedule, _activation
 
     torch.set_num_threads(int(bc.torch_threads))
     cfg = bc.scenario_config()

@@ -44,7 +44,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="run seed (default: 0)")
     p.add_argument("--platoons", dest="n_platoons", type=int, default=None,
                    help="platoons in the vector env; sub-envs = platoons x followers "
-                        "(default: 64 for PPO, 8 for SAC/TD3)")
+                        "(default: 32 for PPO, 8 for SAC/TD3)")
     p.add_argument("--action-bound", type=float, default=None,
                    help="the agent's actuator bound [m/s^2]: u = bound * a, a in [-1, 1] "
                         "(default: 5)")
@@ -61,7 +61,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--lr-schedule", choices=("linear", "constant"), default=None,
                    help="learning-rate schedule (default: linear to 0)")
     p.add_argument("--eval-freq", type=int, default=None,
-                   help="timesteps between evaluations on held-out seeds (default: 2000000)")
+                   help="timesteps between evaluations on held-out seeds (default: 1000000)")
     p.add_argument("--eval-seeds", type=str, default=None,
                    help="held-out evaluation seeds, 'A:B' (range) or 'a,b,c' "
                         "(default: 20000:20020)")
@@ -94,8 +94,8 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    """The :class:`~platoon_env.rl.train.TrainConfig` the options describe."""
-    from platoon_env.rl.train import TrainConfig
+    """The :class:`~platoon_env.rl.training.TrainConfig` the options describe."""
+    from platoon_env.rl.training import TrainConfig
 
     base: dict[str, Any] = {}
     source = args.config
@@ -125,7 +125,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from platoon_env.rl.train import train
+    from platoon_env.rl.training import train
 
     tc = config_from_args(args)
     command = " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]])

@@ -58,11 +58,11 @@ DEFAULT_EVAL_SEEDS = tuple(range(20_000, 20_020))
 DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
         "n_steps": 100,  # one full episode (K = 100) per sub-env per rollout
-        "batch_size": 6400,
+        "batch_size": 3200,
         "n_epochs": 10,
         "gamma": 1.0,  # the return is -J_i exactly: no discounting
         "gae_lambda": 1.0,  # Monte Carlo advantages: the critic is biased early on
-        "learning_rate": 5e-4,
+        "learning_rate": 3e-4,
         "clip_range": 0.2,
         "ent_coef": 0.0,
         "vf_coef": 0.5,
@@ -97,7 +97,7 @@ DEFAULT_POLICY_KWARGS: dict[str, dict[str, Any]] = {
     "td3": {"net_arch": [64, 64], "activation_fn": "relu"},
 }
 
-DEFAULT_PLATOONS = {"ppo": 64, "sac": 8, "td3": 8}
+DEFAULT_PLATOONS = {"ppo": 32, "sac": 8, "td3": 8}
 
 
 @dataclass
@@ -141,7 +141,7 @@ class TrainConfig:
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     lr_schedule: str = "linear"
     eval_seeds: Sequence[int] = DEFAULT_EVAL_SEEDS
-    eval_freq: int = 2_000_000
+    eval_freq: int = 1_000_000
     checkpoint_freq: int = 5_000_000
     torch_threads: int = 1
 
@@ -503,7 +503,6 @@ def train(
         "command": command,
         "versions": versions(),
     }
-    (out / "train_config.json").write_text(json.dumps(meta, indent=1))
     venv = make_training_env(tc)
     tb = str(out / "tb")
     if resume is not None:
@@ -529,6 +528,7 @@ def train(
     else:
         model = make_model(tc, venv, tb)
         done = 0
+    (out / "train_config.json").write_text(json.dumps(meta, indent=1))
     remaining = tc.total_timesteps - done
     evaluator = SeedEvalCallback(tc, out, meta)
     thr = ThroughputCallback()
