@@ -17,6 +17,10 @@ from platoon_env import sim
 from platoon_env.config import PlatoonConfig, paper_example
 
 AgentID = str
+_INFO_KEYS = (
+    "effort", "terminal", "collision_cost", "penalty", "pi", "shaping_offset", "gap",
+    "min_gap", "collision", "collided", "clipped", "u", "t",
+)
 
 
 def agent_name(i: int) -> AgentID:
@@ -236,7 +240,11 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
                 f"missing {missing}, unknown {unknown}"
             )
         a = np.empty(len(self.possible_agents))
+        index = self._index
         for agent, value in actions.items():
+            if type(value) is np.ndarray and value.shape == (1,):  # the fast, usual case
+                a[index[agent]] = value[0]
+                continue
             try:
                 arr = np.asarray(value, dtype=float)
             except (TypeError, ValueError) as exc:
@@ -245,13 +253,16 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
                 raise ValueError(
                     f"action of {agent} must have shape (1,), got shape {arr.shape}"
                 )
-            v = float(arr.reshape(()))
-            if not np.isfinite(v):
-                raise ValueError(f"action of {agent} must be finite, got {v!r}")
-            a[self._index[agent]] = v
-        clipped = np.abs(a) > self._bound
-        self._clipped = clipped
-        return np.clip(a, -self._bound, self._bound) * self._scale
+            a[index[agent]] = arr.reshape(())
+        finite = np.isfinite(a)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise ValueError(
+                f"action of {self.possible_agents[i]} must be finite, got {a[i]!r}"
+            )
+        bound = self._bound
+        self._clipped = np.abs(a) > bound
+        return np.minimum(np.maximum(a, -bound), bound) * self._scale
 
     def inputs_to_actions(self, u: NDArray[np.float64]) -> dict[AgentID, NDArray[np.float32]]:
         """Map physical inputs u (N,) [m/s^2] to this env's action dict (scale applied,
@@ -284,27 +295,28 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
     def _infos(self) -> dict[AgentID, dict[str, Any]]:
         s = self._state
         assert s is not None
-        gaps = s.x[0, :-1, 0] - s.x[0, 1:, 0]
+        x = s.x[0]
         t = float(s.k[0]) * self.config.dt
-        infos = {}
-        for i, a in enumerate(self.possible_agents):
-            pi = s.effort[0, i] + s.terminal[0, i] + s.collision_cost[0, i] + s.penalty[0, i]
-            infos[a] = {
-                "effort": float(s.effort[0, i]),
-                "terminal": float(s.terminal[0, i]),
-                "collision_cost": float(s.collision_cost[0, i]),
-                "penalty": float(s.penalty[0, i]),
-                "pi": float(pi),
-                "shaping_offset": float(s.shaping_offset[0, i]),
-                "gap": float(gaps[i]),
-                "min_gap": float(s.min_gap[0, i]),
-                "collision": bool(s.in_collision[0, i]),
-                "collided": bool(s.collided[0, i]),
-                "clipped": bool(self._clipped[i]),
-                "u": float(s.u_prev[0, i + 1]),
-                "t": t,
-            }
-        return infos
+        pi = s.effort[0] + s.terminal[0] + s.collision_cost[0] + s.penalty[0]
+        columns = zip(
+            s.effort[0].tolist(),
+            s.terminal[0].tolist(),
+            s.collision_cost[0].tolist(),
+            s.penalty[0].tolist(),
+            pi.tolist(),
+            s.shaping_offset[0].tolist(),
+            (x[:-1, 0] - x[1:, 0]).tolist(),
+            s.min_gap[0].tolist(),
+            s.in_collision[0].tolist(),
+            s.collided[0].tolist(),
+            self._clipped.tolist(),
+            s.u_prev[0, 1:].tolist(),
+            strict=True,
+        )
+        return {
+            a: dict(zip(_INFO_KEYS, (*col, t), strict=True))
+            for a, col in zip(self.possible_agents, columns, strict=True)
+        }
 
     # -------------------------------------------------------------- rendering
     def render(self) -> NDArray[np.uint8] | None:

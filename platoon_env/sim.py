@@ -64,10 +64,7 @@ class Model:
     leader_u: F64  # (K,) [m/s^2]
     free_coeffs: F64  # (K+1, 3, N+1): e^{(T-t_k)A} entries (0,2), (1,2), (2,2)
     obs_static: F64  # (N, 3): omega, mu, tau per follower
-
-    @property
-    def n_steps(self) -> int:
-        return self.config.n_steps
+    n_steps: int  # K = T / dt
 
 
 def make_model(config: PlatoonConfig) -> Model:
@@ -92,6 +89,7 @@ def make_model(config: PlatoonConfig) -> Model:
         leader_u=la,
         free_coeffs=free,
         obs_static=np.stack([omega, mu, tau[1:]], axis=-1),
+        n_steps=K,
     )
     for a in (model.tau, model.spacing, model.safe, model.omega, model.mu, model.leader_u,
               model.free_coeffs, model.obs_static, *model.coeffs[1:]):
@@ -125,18 +123,28 @@ class StepResult(NamedTuple):
     u: F64  # (B, N+1) applied inputs (leader first)
 
 
-def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
+def _free_errors(
+    model: Model, x: F64, k: NDArray[np.int64], dx: F64 | None = None
+) -> F64:
     """yhat_i = e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i: the error at T
     if no vehicle applied any more input, (B, N, 3). Component-wise, using
-    e^{sA} = [[1, s, c0], [0, 1, c1], [0, 0, c2]] per vehicle (see ``dynamics.expA``)."""
-    c = model.free_coeffs[k]  # (B, 3, N+1)
-    s = model.config.horizon - model.config.dt * k  # (B,)
-    s = np.where(k >= model.n_steps, 0.0, s)[:, None]
-    a = x[..., 2]
-    ca = c * a[:, None, :]  # (B, 3, N+1): c0 a, c1 a, c2 a per vehicle
-    dca = ca[..., :-1] - ca[..., 1:]  # (B, 3, N)
-    y = x[..., :-1, :] - x[..., 1:, :]  # (B, N, 3)
-    out = np.empty_like(y)
+    e^{sA} = [[1, s, c0], [0, 1, c1], [0, 0, c2]] per vehicle (see ``dynamics.expA``).
+    ``dx`` may pass the precomputed differences x_{i-1} - x_i (B, N, 3)."""
+    K = model.n_steps
+    a = x[..., 2]  # (B, N+1)
+    if k.shape[0] == 1 or bool((k == k[0]).all()):
+        # the usual case: every platoon at the same step -> one row of the table
+        k0 = min(int(k[0]), K)
+        c = model.free_coeffs[k0]  # (3, N+1)
+        s: F64 | float = model.config.horizon - model.config.dt * k0 if k0 < K else 0.0
+        ca = c * a[:, None, :]  # (B, 3, N+1)
+    else:
+        kk = np.minimum(k, K)
+        ca = model.free_coeffs[kk] * a[:, None, :]
+        s = np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk)[:, None]
+    dca = ca[..., :-1] - ca[..., 1:]  # (B, 3, N): c0 a, c1 a, c2 a differences
+    y = x[..., :-1, :] - x[..., 1:, :] if dx is None else dx
+    out = np.empty(y.shape)
     out[..., 0] = y[..., 0] - model.spacing + s * y[..., 1] + dca[:, 0]
     out[..., 1] = y[..., 1] + dca[:, 1]
     out[..., 2] = dca[:, 2]
@@ -201,12 +209,16 @@ def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
     x_new = propagate(state.x, u, model.coeffs)
     k_new = state.k + 1
 
-    y_old = game.errors(state.x, model.spacing)
-    y_new = game.errors(x_new, model.spacing)
+    at_end = k_new >= model.n_steps  # (B,)
+    any_end = bool(at_end.any())
+    running = cfg.collision_avoidance == "running"
     step_cost = dt * game.effort_rate(u, cfg.effort)
     effort = state.effort + step_cost
     collision_cost = state.collision_cost
-    if cfg.collision_avoidance == "running":
+    if running or any_end:
+        y_new = game.errors(x_new, model.spacing)
+    if running:
+        y_old = game.errors(state.x, model.spacing)
         c_old = game.collision_term(y_old, model.spacing, model.safe, model.mu, cfg.epsilon)
         c_new = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
         run = 0.5 * dt * (c_old + c_new)
@@ -215,17 +227,15 @@ def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
 
     g = game.gaps(x_new)
     in_coll = g < model.safe
-    entered = in_coll & ~state.in_collision
     penalty = state.penalty
     if cfg.collision_penalty > 0:
-        pen = cfg.collision_penalty * entered
+        pen = cfg.collision_penalty * (in_coll & ~state.in_collision)
         step_cost = step_cost + pen
         penalty = penalty + pen
 
-    at_end = k_new >= model.n_steps  # (B,)
     terminal = state.terminal
     reward = -step_cost
-    if at_end.any():
+    if any_end:
         term_err = np.where(at_end[:, None], game.terminal_error_cost(y_new, model.omega), 0.0)
         terminal = state.terminal + term_err
         if cfg.collision_avoidance == "terminal":
@@ -236,7 +246,7 @@ def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
         reward = reward + phi - state.potential
     else:
         phi = state.potential
-        if at_end.any():
+        if any_end:
             reward = reward - np.where(at_end[:, None], _terminal_cost(model, y_new), 0.0)
 
     if cfg.terminate_on_collision:
@@ -267,9 +277,11 @@ def observe(model: Model, state: SimState) -> NDArray[np.float32]:
     x = state.x
     B, n = x.shape[0], x.shape[1] - 1
     obs = np.empty((B, n, OBS_DIM), dtype=np.float32)
-    obs[..., 0:3] = game.errors(x, model.spacing)
-    obs[..., 3:6] = _free_errors(model, x, state.k)
-    obs[..., 6] = game.gaps(x) - model.safe
+    dx = x[..., :-1, :] - x[..., 1:, :]  # (B, N, 3) raw differences x_{i-1} - x_i
+    obs[..., 0] = dx[..., 0] - model.spacing
+    obs[..., 1:3] = dx[..., 1:3]
+    obs[..., 3:6] = _free_errors(model, x, state.k, dx)
+    obs[..., 6] = dx[..., 0] - model.safe
     obs[..., 7] = (1.0 - state.k / model.n_steps)[:, None]
     obs[..., 8] = state.u_prev[:, :-1]
     obs[..., 9:12] = model.obs_static
