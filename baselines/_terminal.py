@@ -19,15 +19,16 @@ With the terminal collision term of eq. (cost-col), phi(y) = omega |y|^2 + c(y),
 c(y) = 1/(mu |y + d_hat - r_hat|^2 + eps), the condition becomes eq.
 (neccesary-lam-terminal): lam = -((omega - mu f(y)) y + mu f(y)(r_hat - d_hat)) with
 f = c^2 (eq. func-f); it has no closed form, and :func:`minimize_terminal_ca` solves the
-3-D problem numerically (L-BFGS with the analytic gradient, multi-start).
+3-D problem numerically (damped Newton with the analytic gradient and Hessian,
+multi-start).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
@@ -47,11 +48,52 @@ def collision_value_grad(
     return c, -2.0 * mu * c * c * w
 
 
+def collision_hessian(y: F64, mu: float, eps: float, shift: F64) -> F64:
+    """Hessian of c: -2 mu c^2 I + 8 mu^2 c^3 (y + shift)(y + shift)^T, (3, 3)."""
+    w = y + shift
+    c = 1.0 / (mu * float(w @ w) + eps)
+    return np.asarray(-2.0 * mu * c * c * np.eye(3) + 8.0 * mu * mu * c**3 * np.outer(w, w),
+                      dtype=float)
+
+
 class TerminalSolution(NamedTuple):
     lam: F64  # (3,)
     y: F64  # (3,) terminal error b + Gamma lam
     cost: float  # phi(y) + lam^T Gamma lam
-    success: bool
+    success: bool  # a second-order local minimum to tolerance
+
+
+def _newton(
+    fun: Callable[[F64], tuple[float, F64, F64]], x0: F64, *, tol: float, maxiter: int
+) -> tuple[F64, float, bool]:
+    """Damped Newton with the exact Hessian (Levenberg shift if it is not positive
+    definite) and Armijo backtracking; pure numpy, for the tiny whitened problem."""
+    x = np.array(x0, dtype=float)
+    f, g, H = fun(x)
+    n = x.size
+    for _ in range(maxiter):
+        ev = np.linalg.eigvalsh(H)
+        if np.max(np.abs(g)) <= tol * (1.0 + abs(f)) and ev[0] > 0:
+            return x, f, True
+        shift = max(0.0, 1e-10 - float(ev[0])) * 1.5
+        p = np.linalg.solve(H + shift * np.eye(n), -g)
+        step, slope = 1.0, float(g @ p)
+        if slope >= 0:  # not a descent direction (numerically): fall back to -g
+            p, slope = -g, -float(g @ g)
+        while step > 1e-16:
+            x_new = x + step * p
+            f_new, g_new, H_new = fun(x_new)
+            if f_new <= f + 1e-4 * step * slope:
+                break
+            step *= 0.5
+        else:
+            return x, f, bool(np.max(np.abs(g)) <= 1e-8 * (1.0 + abs(f)) and ev[0] > 0)
+        if abs(f - f_new) <= 1e-16 * (1.0 + abs(f)) and np.max(np.abs(step * p)) < 1e-14:
+            x, f, g, H = x_new, f_new, g_new, H_new
+            break
+        x, f, g, H = x_new, f_new, g_new, H_new
+    ev0 = float(np.linalg.eigvalsh(H)[0])
+    return x, f, bool(np.max(np.abs(g)) <= 1e-8 * (1.0 + abs(f)) and ev0 > 0)
 
 
 def minimize_terminal_ca(
@@ -65,33 +107,38 @@ def minimize_terminal_ca(
     *,
     y_starts: tuple[F64, ...] = (),
     multi_start: bool = True,
-    gtol: float = 1e-12,
+    tol: float = 1e-13,
+    maxiter: int = 200,
 ) -> TerminalSolution:
     """argmin_lam omega|y|^2 + c(y) + lam^T Gamma lam with y = b + Gamma lam (numerical).
 
     Whitened: Gamma = V diag(s) V^T, y = b + R eta with R = V diag(sqrt s), so the
-    effort is |eta|^2 and the Hessian is I-like. Starts: the quadratic optimum, the free
-    response (eta = 0), six points around the collision bump's centre r_hat - d_hat
-    (unless ``multi_start=False``), and ``y_starts``; the best local minimum is returned.
-    This is a local method: the result is an upper bound on the true minimum (so a
-    best-response gain computed with it is a lower bound). ``success`` is L-BFGS's flag
-    or a gradient below 1e-7 at the returned point.
+    effort is |eta|^2 and J(eta) = omega |y|^2 + c(y) + |eta|^2 has gradient
+    R^T (2 omega y + grad c) + 2 eta and Hessian R^T (2 omega I + hess c) R + 2 I, both
+    analytic. Each start runs damped Newton (exact Hessian, Armijo line search; numpy
+    only: in this 3-D problem it converges quadratically where L-BFGS needs tens of
+    iterations). Starts: the quadratic optimum, the free response (eta = 0), six points
+    around the collision bump's centre r_hat - d_hat (unless ``multi_start=False``), and
+    ``y_starts``; the best local minimum is returned. This is a local method: the result
+    is an upper bound on the true minimum (so a best-response gain computed with it is a
+    lower bound). ``success``: gradient ~ 0 and Hessian positive definite there.
     """
     s, V = np.linalg.eigh(0.5 * (gamma + gamma.T))
     keep = s > max(float(s.max()), 0.0) * 1e-14
+    shift = dhat - rhat
     if not np.any(keep):
         y = b.copy()
-        c, _ = collision_value_grad(y, mu, eps, dhat - rhat)
+        c, _ = collision_value_grad(y, mu, eps, shift)
         return TerminalSolution(np.zeros(3), y, omega * float(y @ y) + c, True)
     R = V[:, keep] * np.sqrt(s[keep])  # (3, r)
-    shift = dhat - rhat
 
-    def fun(eta: F64) -> tuple[float, F64]:
+    def fun(eta: F64) -> tuple[float, F64, F64]:
         y = b + R @ eta
         c, gc = collision_value_grad(y, mu, eps, shift)
         val = omega * float(y @ y) + c + float(eta @ eta)
         grad = R.T @ (2.0 * omega * y + gc) + 2.0 * eta
-        return val, grad
+        hess = R.T @ (2.0 * omega * np.eye(3) + collision_hessian(y, mu, eps, shift)) @ R
+        return val, grad, hess + 2.0 * np.eye(R.shape[1])
 
     def eta_for(y_target: F64) -> F64:
         sol, *_ = np.linalg.lstsq(R, y_target - b, rcond=None)
@@ -109,13 +156,9 @@ def minimize_terminal_ca(
     starts.extend(eta_for(np.asarray(y0, dtype=float)) for y0 in y_starts)
     best: tuple[float, F64, bool] | None = None
     for eta0 in starts:
-        res = scipy.optimize.minimize(
-            fun, eta0, jac=True, method="L-BFGS-B",
-            options={"gtol": gtol, "ftol": 1e-15, "maxiter": 2000},
-        )
-        ok = bool(res.success) or float(np.max(np.abs(res.jac))) < 1e-7
-        if best is None or res.fun < best[0]:
-            best = (float(res.fun), np.asarray(res.x, dtype=float), ok)
+        eta, f, ok = _newton(fun, eta0, tol=tol, maxiter=maxiter)
+        if best is None or f < best[0]:
+            best = (f, eta, ok)
     assert best is not None
     eta = best[1]
     lam = V[:, keep] @ (eta / np.sqrt(s[keep]))

@@ -37,8 +37,8 @@ env plays (piecewise-constant inputs, effort dt sum u_k^2), for any lags and any
 input ``config.leader_accel``. ``time_model="continuous"`` is the equilibrium of the
 continuous-time game; the env then applies its exact step averages.
 ``collision="terminal"`` solves each best response of eq. (cost-col) numerically in 3-D
-(a local minimum, see :func:`~baselines._terminal.minimize_terminal_ca`): the exact
-problem that Theorem 2's estimate approximates.
+(the best of several local minima, see :func:`~baselines._terminal.minimize_terminal_ca`):
+the exact problem that Theorem 2's estimate approximates.
 """
 
 from __future__ import annotations

@@ -20,7 +20,8 @@ u_{i-1} - u_i, relative effort)::
     J_i(BR) = omega_i b_i^T e_i
 
 **Terminal collision term** (eq. cost-col): the BR is reduced exactly to a 3-D problem
-(:mod:`baselines._terminal`) and solved with multi-start L-BFGS (numerical).
+(:mod:`baselines._terminal`) and solved by multi-start damped Newton with the analytic
+gradient and Hessian (numerical).
 **Running collision term**: L-BFGS over all K inputs with the analytic (adjoint)
 gradient, the dynamics applied by FFT convolution, started from the quadratic BR and
 from the realised inputs (numerical). Numerical BRs are local: their gains are lower
@@ -258,7 +259,7 @@ def best_response(
             v[:, i] = sign[i] * (G[i] @ sol.lam) / dt
             converged[i] = sol.success
         return BestResponse(pi=pi, u=inputs_from_v(v), y_terminal=yT, numerical=True,
-                            method="L-BFGS (exact 3-D reduction)", converged=converged)
+                            method="Newton (exact 3-D reduction)", converged=converged)
     # running collision term: K-dimensional L-BFGS
     if x is None:
         x = dynamics.integrate_zoh(x0, u, t.coeffs)

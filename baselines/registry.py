@@ -36,7 +36,11 @@ Factory = Callable[..., BaselinePolicy]
 
 def _nash(time_model: str, effort: str | None, collision: str) -> Factory:
     def make(config: PlatoonConfig, **kw: Any) -> BaselinePolicy:
-        return ExactNash(config, effort=effort, time_model=time_model, collision=collision, **kw)
+        eff = kw.pop("effort", None)
+        if effort is not None and eff is not None and eff != effort:
+            raise ValueError(f"this name fixes effort={effort!r}; got effort={eff!r}")
+        return ExactNash(config, effort=effort if effort is not None else eff,
+                         time_model=time_model, collision=collision, **kw)
 
     return make
 
