@@ -259,6 +259,17 @@ class PlanPolicy(BaselinePolicy):
         """States (K - k_reset + 1, N+1, 3) predicted at reset on the env grid."""
         return np.asarray(self.initial_plan.trajectory(), dtype=float)
 
+    def predicted_state_at(self, times: F64) -> F64:
+        """Continuous-time prediction x(t) (len(times), N+1, 3) of the reset plan, for
+        continuous-time plans (:meth:`baselines.plan.ExpPlan.state_at`)."""
+        plan = self.initial_plan
+        if getattr(plan, "time_model", None) != "continuous":
+            raise NotImplementedError(
+                f"{self.name}: only continuous-time plans have a prediction between grid "
+                "points; use predicted_trajectory()"
+            )
+        return np.asarray(plan.state_at(np.asarray(times, dtype=float)), dtype=float)
+
     def predicted_pi(
         self, effort: str | None = None, collision_avoidance: str | None = None
     ) -> dict[str, F64]:

@@ -170,3 +170,35 @@ def test_exact_terminal_ca_nash(effort: str) -> None:
     res = nash_conv(cfg, pol)
     assert res.numerical
     assert abs(res.mean) < 1e-9
+
+
+def test_continuous_prediction_between_grid_points() -> None:
+    """predicted_state_at(t) is the continuous-time state: it equals the grid prediction
+    on the grid and solve_ivp of x' = A x + B u(t) (u the plan's signal) in between."""
+    import scipy.integrate
+
+    cfg = random_config(8, n=3, dt=0.1, horizon=4.0, effort="relative", leader=False)
+    pol = ContinuousNash(cfg, precise=True)
+    out = plain_loop(cfg, pol)
+    grid = np.arange(cfg.n_steps + 1) * cfg.dt
+    np.testing.assert_allclose(pol.predicted_state_at(grid), pol.predicted_trajectory(),
+                               atol=1e-12)
+    tau = np.array((cfg.leader_tau, *cfg.tau))
+    A, B = dynamics.continuous_matrices(tau)
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        u = pol.initial_plan.signal(np.array([t]))[0]
+        X = x.reshape(-1, 3)
+        return (np.einsum("nij,nj->ni", A, X) + B * u[:, None]).ravel()
+
+    ts = np.array([0.05, 1.234, 2.5, 3.99])
+    sol = scipy.integrate.solve_ivp(rhs, (0, cfg.horizon), cfg.x0.ravel(), t_eval=ts,
+                                    method="DOP853", rtol=1e-11, atol=1e-11)
+    ref = sol.y.T.reshape(len(ts), -1, 3)
+    np.testing.assert_allclose(pol.predicted_state_at(ts), ref, atol=1e-8)
+    # the predicted (continuous) PI is the env's to O(dt^2)
+    np.testing.assert_allclose(pol.predicted_pi()["total"], out["pi"], rtol=1e-2)  # dt = 0.1
+    disc = DiscreteNash(cfg)
+    plain_loop(cfg, disc)
+    with pytest.raises(NotImplementedError):
+        disc.predicted_state_at(ts)
