@@ -112,11 +112,13 @@ Effort = Literal["absolute", "relative"]
 
 __all__ = [
     "CollisionCertificate",
+    "ConstrainedBestResponse",
     "CollisionNash",
     "CollisionNashError",
     "CollisionNashSolution",
     "TerminalBestResponse",
     "VehicleReport",
+    "SafeNashSolution",
     "SolutionPlan",
     "best_response_lbfgs",
     "collision_free_bound",
@@ -125,6 +127,7 @@ __all__ = [
     "independent_nash_conv",
     "pi_of_controls",
     "solve_collision_nash",
+    "solve_safe_nash",
     "terminal_best_response",
 ]
 
@@ -1195,7 +1198,7 @@ class SolutionPlan:
     :class:`baselines.base.PlanPolicy` (inputs, input_table, trajectory, effort,
     terminal_error)."""
 
-    solution: CollisionNashSolution
+    solution: CollisionNashSolution | SafeNashSolution
     k0: int
     spacing: F64  # (N,) [m]
 
@@ -1242,6 +1245,8 @@ class CollisionNash(PlanPolicy):
             the current leader state (the paper's constant-velocity assumption).
         global_search: multi-start sweep of the running form at reset (re-solves only
             continue the previous local equilibrium unless ``resolve_global``).
+        safe: play the collision-free equilibrium of :func:`solve_safe_nash` (the same
+            PI with each follower's hard constraint gap >= r_i) instead.
         tol: first-order residual tolerance [m/s^2].
         resolve_every, precise: see :class:`baselines.base.BaselinePolicy`.
 
@@ -1258,6 +1263,7 @@ class CollisionNash(PlanPolicy):
         know_leader: bool = True,
         global_search: bool = True,
         resolve_global: bool = False,
+        safe: bool = False,
         tol: float = 1e-9,
         resolve_every: int | None = None,
         precise: bool = False,
@@ -1274,10 +1280,12 @@ class CollisionNash(PlanPolicy):
         self.know_leader = bool(know_leader)
         self.global_search = bool(global_search)
         self.resolve_global = bool(resolve_global)
+        self.safe = bool(safe)
         self.tol = float(tol)
-        self.name = f"collision_nash_{mode}_{effort}" + ("" if know_leader else "_cv")
+        self.name = (f"collision_nash_{mode}_{effort}" + ("_safe" if safe else "")
+                     + ("" if know_leader else "_cv"))
         super().__init__(config, resolve_every=resolve_every, precise=precise)
-        self.solutions: list[CollisionNashSolution] = []
+        self.solutions: list[CollisionNashSolution | SafeNashSolution] = []
 
     def _solve(self, x: F64, k: int, *, initial: bool) -> None:
         if initial:
@@ -1293,16 +1301,21 @@ class CollisionNash(PlanPolicy):
         if self.mode == "running" and isinstance(prev, SolutionPlan) and k >= prev.k0:
             warm = prev.solution.u[k - prev.k0:]
         first = not self.solutions
-        sol = solve_collision_nash(
-            self.config, mode=self.mode, effort=self.effort, x0=x, k0=k,  # type: ignore[arg-type]
-            leader_u=leader_u, warm_start=warm, tol=self.tol,
-            global_search=self.global_search and (first or self.resolve_global),
-        )
+        sol: CollisionNashSolution | SafeNashSolution
+        if self.safe:
+            sol = solve_safe_nash(self.config, mode=self.mode, effort=self.effort,  # type: ignore[arg-type]
+                                  x0=x, k0=k, leader_u=leader_u, tol=self.tol)
+        else:
+            sol = solve_collision_nash(
+                self.config, mode=self.mode, effort=self.effort, x0=x, k0=k,  # type: ignore[arg-type]
+                leader_u=leader_u, warm_start=warm, tol=self.tol,
+                global_search=self.global_search and (first or self.resolve_global),
+            )
         self.solutions.append(sol)
         return SolutionPlan(sol, k, np.array(self.config.spacing, dtype=float))
 
     @property
-    def solution(self) -> CollisionNashSolution:
+    def solution(self) -> CollisionNashSolution | SafeNashSolution:
         """The equilibrium solved at reset."""
         if not self.solutions:
             raise RuntimeError(f"{self.name}: call reset() first")
@@ -1376,6 +1389,53 @@ def collision_free_bound(
     rational vehicle under this PI prefers the collision. ``upper_bound`` is a
     constrained local minimum of the full J_i (SLSQP from the dual's primal point).
     """
+    cbr = _constrained_best_response(config, i, X, u_full, mode=mode, effort=effort)
+    r = float(config.safe_distance[i - 1])  # type: ignore[index]
+    collides = bool(np.any(X[:, i - 1, 0] - X[:, i, 0] < r))
+    return CollisionCertificate(
+        vehicle=i, pi=cbr.pi_realised, lower_bound=cbr.lower_bound, upper_bound=cbr.cost,
+        certified=bool(cbr.lower_bound > cbr.pi_realised), collides=collides,
+    )
+
+
+@dataclass(frozen=True)
+class ConstrainedBestResponse:
+    """Follower i's best collision-free response (every sampled gap >= r_i, inputs in
+    the box) to the others' inputs: see :func:`collision_free_bound`.
+
+    Attributes:
+        u: (K,) the best collision-free inputs found (nan if none).
+        cost: J_i(u) (nan if none found).
+        lower_bound: rigorous lower bound on J_i over the collision-free set (+inf: the
+            set is empty).
+        kkt_residual: max_k |grad J_i + A_act^T lambda|_k / (2 dt) with lambda >= 0 the
+            best multipliers of the active constraints (non-negative least squares).
+        n_active: number of active gap / box constraints.
+        pi_realised: J_i of the realised inputs.
+    """
+
+    u: F64
+    cost: float
+    lower_bound: float
+    kkt_residual: float
+    n_active: int
+    pi_realised: float
+
+
+def _constrained_best_response(
+    config: PlatoonConfig,
+    i: int,
+    X: F64,
+    u_full: F64,
+    *,
+    mode: str | None = None,
+    effort: str | None = None,
+    starts: Sequence[F64] = (),
+    margin: float = 0.0,
+) -> ConstrainedBestResponse:
+    """Best collision-free response of follower i and the bound of
+    :func:`collision_free_bound` (``starts``: extra SLSQP starts; constraint
+    gap >= r_i + ``margin``)."""
     mode_ = config.collision_avoidance if mode is None else mode
     effort_ = config.effort if effort is None else effort
     prob = _conv_problem(config, i, X, u_full, mode_, effort_)
@@ -1384,7 +1444,6 @@ def collision_free_bound(
     d = float(config.spacing[i - 1])  # type: ignore[index]
     r = float(config.safe_distance[i - 1])  # type: ignore[index]
     pi = prob.cost_grad(u_full[:, i])[0]
-    collides = bool(np.any(X[:, i - 1, 0] - X[:, i, 0] < r))
     h = prob.h
     # S[k-1, j] = h[k-1-j] (position row of S_k), k = 1..K
     idx = np.arange(K)[:, None] - np.arange(K)[None, :]
@@ -1392,7 +1451,7 @@ def collision_free_bound(
     Gm = h[::-1]  # (K, 3): G[j] = h[K-1-j]
     yKf = prob.y_free[-1]
     A = np.vstack([Sp, np.eye(K), -np.eye(K)])
-    b = np.concatenate([prob.y_free[1:, 0] + d - r, np.full(2 * K, config.u_max)])
+    b = np.concatenate([prob.y_free[1:, 0] + d - r - margin, np.full(2 * K, config.u_max)])
     c = -2.0 * dt * prob.a - 2.0 * om * (Gm @ yKf)
     const = dt * float(prob.a @ prob.a) + om * float(yKf @ yKf)
     M = np.linalg.inv(dt / om * np.eye(3) + Gm.T @ Gm)
@@ -1416,7 +1475,9 @@ def collision_free_bound(
     lb = -float(neg_dual(lam_qp)[0])
     if not np.isfinite(lb) or lb > 1e12:
         lb = float("inf")
-    starts = [np.clip(-Hinv(c + A.T @ lam_qp), -config.u_max, config.u_max)]
+    starts = [np.clip(-Hinv(c + A.T @ lam_qp), -config.u_max, config.u_max),
+              *[np.clip(np.asarray(s0, dtype=float), -config.u_max, config.u_max)
+                for s0 in starts]]
     if mode_ == "terminal" and np.isfinite(lb):
         # Lagrangian relaxation of the full (nonconvex) J: its inner minimum is a
         # terminal-form best response with a shifted effort offset, solved globally.
@@ -1448,17 +1509,162 @@ def collision_free_bound(
         br = terminal_best_response(W, yKf - Gm.T @ a2, om, prob.mu, prob.eps, prob.shift)
         starts.append(np.clip(a2 + Gm @ br.lam / dt, -config.u_max, config.u_max))
     ub = float("nan")
+    best_u = np.full(K, np.nan)
     if np.isfinite(lb):
         cons = {"type": "ineq", "fun": lambda u: b[:K] - Sp @ u, "jac": lambda u: -Sp}
         for u0 in starts:
             sol = scipy.optimize.minimize(
                 lambda u: prob.cost_grad(u), u0, jac=True, method="SLSQP",
                 bounds=[(-config.u_max, config.u_max)] * K, constraints=[cons],
-                options={"maxiter": 500, "ftol": 1e-12},
+                options={"maxiter": 1000, "ftol": 1e-15},
             )
             if np.all(b[:K] - Sp @ sol.x >= -1e-9) and not float(sol.fun) >= ub:
                 ub = float(sol.fun)
-    return CollisionCertificate(
-        vehicle=i, pi=float(pi), lower_bound=lb, upper_bound=ub,
-        certified=bool(lb > pi), collides=collides,
+                best_u = np.asarray(sol.x, dtype=float)
+    u_best = np.full(K, np.nan)
+    kkt, n_act = float("nan"), 0
+    if np.isfinite(ub):
+        u_best = best_u
+        gr = prob.cost_grad(u_best)[1]
+        slack = b - A @ u_best
+        act = slack <= 1e-7 * (1.0 + np.abs(b))
+        n_act = int(act.sum())
+        if n_act:
+            lam_act, _ = scipy.optimize.nnls(A[act].T, -gr)
+            kkt = float(np.max(np.abs(gr + A[act].T @ lam_act))) / (2.0 * dt)
+        else:
+            kkt = float(np.max(np.abs(gr))) / (2.0 * dt)
+    return ConstrainedBestResponse(u_best, ub, lb, kkt, n_act, float(pi))
+
+
+# ================================================ the collision-free (constrained) equilibrium
+@dataclass(frozen=True)
+class SafeNashSolution:
+    """An open-loop equilibrium of the game with each follower's own hard constraint
+    gap_i(k) >= r_i, k = 1..K (and the action box): see :func:`solve_safe_nash`.
+
+    Attributes:
+        u, u_leader, trajectory, pi, pi_parts, mode, effort, dt, wall_time: as in
+            :class:`CollisionNashSolution`.
+        constrained: (N,) True where vehicle i's unconstrained best response collided
+            and it plays its best collision-free response instead.
+        lower_bound: (N,) lower bound on J_i over i's collision-free responses: for a
+            constrained vehicle the rigorous dual bound (terminal form: Lagrangian dual;
+            running form: QP dual, looser); for an unconstrained one J_i itself (the
+            global unconstrained minimum for the terminal form; the best local one found
+            for the running form). J_i - lower_bound bounds what i could gain by
+            deviating within the constrained game.
+        kkt_residual: (N,) first-order (KKT) residual [m/s^2]: the gradient residual for
+            unconstrained vehicles, the NNLS multiplier residual for constrained ones.
+        unconstrained: the equilibrium of the PI without the constraint.
+    """
+
+    u: F64
+    u_leader: F64
+    trajectory: F64
+    pi: F64
+    pi_parts: dict[str, F64]
+    constrained: NDArray[np.bool_]
+    lower_bound: F64
+    kkt_residual: F64
+    unconstrained: CollisionNashSolution
+    mode: str
+    effort: str
+    dt: float
+    wall_time: float
+
+    @property
+    def residual(self) -> float:
+        """Largest KKT residual over the followers [m/s^2]."""
+        return float(np.max(self.kkt_residual))
+
+    @property
+    def min_gap(self) -> F64:
+        """(N,) smallest predicted gap over the grid [m]."""
+        return np.asarray(game.gaps(self.trajectory).min(axis=0))
+
+
+def solve_safe_nash(
+    config: PlatoonConfig,
+    *,
+    mode: Mode | None = None,
+    effort: Effort | None = None,
+    x0: F64 | None = None,
+    k0: int = 0,
+    leader_u: F64 | None = None,
+    tol: float = 1e-9,
+    margin: float = 1e-6,
+) -> SafeNashSolution:
+    """Collision-free open-loop equilibrium: every follower minimises the same PI as in
+    :func:`solve_collision_nash`, subject to its own constraint that every sampled gap
+    to its predecessor stays >= r_i (the env's collision test) and |u| <= u_max.
+
+    Vehicle i's constraint involves only x_{i-1} and x_i, so the generalised Nash
+    equilibrium is again one forward sweep: vehicle i plays its unconstrained best
+    response when that is collision-free (then it is also the constrained one), else
+    its best collision-free response (SLSQP on the K inputs from several starts, with
+    the Lagrangian / QP dual lower bound of :func:`collision_free_bound`; for the
+    terminal form the bound has closed the gap in every case measured, which certifies
+    global optimality). Arguments as :func:`solve_collision_nash`; ``margin`` [m] is
+    added to r_i in the constraint so that the optimiser's feasibility tolerance cannot
+    turn an active constraint into a (1e-10 m) collision in the env.
+
+    Raises:
+        CollisionNashError: when some vehicle has no collision-free response at all
+            (its predecessor's plan makes the collision unavoidable within u_max).
+    """
+    t_start = time.perf_counter()
+    mode_ = config.collision_avoidance if mode is None else mode
+    effort_ = config.effort if effort is None else effort
+    free = solve_collision_nash(config, mode=mode_, effort=effort_, x0=x0, k0=k0,
+                                leader_u=leader_u, tol=tol)
+    g = _make_game(config, mode_, effort_, x0, k0, leader_u)
+    u = free.u.copy()
+    n = g.n
+    constrained = np.zeros(n, dtype=bool)
+    lower = np.array(free.pi, dtype=float)
+    kkt = np.array([r.residual for r in free.reports])
+    changed = False  # has some predecessor left the unconstrained equilibrium?
+    for i in range(1, n + 1):
+        X = _integrate(g, u)
+        full = np.concatenate([g.u_leader[:, None], u], axis=1)
+        if changed:  # re-solve the unconstrained best response to the new predecessor
+            ut, _ = _terminal_sweep_vehicle(g, i, u, X, 1.0, mode_ != "off")
+            if mode_ == "running":
+                b = _single(g, i, u, X, 2)
+                U, res, _, _ = _newton_br(b, np.array([u[:, i - 1], ut]), tol, 200)
+                J = _cost(b, _rollout(b, U), U)
+                j = int(np.argmin(np.where(res <= tol, J, np.inf)))
+                ut = U[j]
+            u[:, i - 1] = ut
+            full[:, i] = ut
+        prob = _conv_problem(config, i, X, full, mode_, effort_)
+        r_i = float(config.safe_distance[i - 1])  # type: ignore[index]
+        d_i = float(config.spacing[i - 1])  # type: ignore[index]
+        gap = prob.y(u[:, i - 1])[1:, 0] + d_i
+        lower[i - 1] = prob.cost_grad(u[:, i - 1])[0]
+        if np.all(gap >= r_i + margin):
+            continue
+        cbr = _constrained_best_response(config, i, X, full, mode=mode_, effort=effort_,
+                                         starts=[u[:, i - 1]], margin=margin)
+        if not np.isfinite(cbr.cost):
+            raise CollisionNashError(
+                f"safe Nash ({mode_}, {effort_}): vehicle {i} has no collision-free "
+                f"response (lower bound {cbr.lower_bound}); the collision is unavoidable "
+                f"within u_max = {config.u_max}"
+            )
+        u[:, i - 1] = cbr.u
+        constrained[i - 1] = True
+        lower[i - 1] = cbr.lower_bound
+        kkt[i - 1] = cbr.kkt_residual
+        changed = True
+    X = _integrate(g, u)
+    parts = pi_of_controls(config, X, u, g.u_leader, mode_, effort_)
+    if changed:  # residuals of the re-solved unconstrained vehicles, from the trajectory
+        res_all = _residuals(g, u)[0]
+        kkt = np.where(constrained, kkt, res_all)
+    return SafeNashSolution(
+        u=u, u_leader=g.u_leader.copy(), trajectory=X, pi=parts["total"], pi_parts=parts,
+        constrained=constrained, lower_bound=lower, kkt_residual=kkt, unconstrained=free,
+        mode=mode_, effort=effort_, dt=g.dt, wall_time=time.perf_counter() - t_start,
     )

@@ -7,10 +7,11 @@ paper's horizon T = 10 s.
 Platoon: ``platoon_env.scenarios.long_platoon`` (the paper example tiled; N = 4 is the
 paper example itself). For each (N, dt, PI form, effort) it prints the best wall time of
 ``--repeats`` calls of :func:`baselines.collision_nash.solve_collision_nash` (after one
-warm-up call that fills the per-config cache of the ZOH matrices), the outer
-iterations, the largest first-order residual, and, for the running form, the time
-without the multi-start global search. Single-threaded numpy is what it measures; set
-OMP_NUM_THREADS=1 for comparable numbers.
+warm-up call that fills the per-config cache of the ZOH matrices), the best CPU
+time of this process (``time.process_time``, less sensitive to a busy machine), the
+outer iterations, the largest first-order residual, and, for the running form, the
+times without the multi-start global search. Run with OMP_NUM_THREADS=1 for
+single-threaded numbers.
 """
 
 from __future__ import annotations
@@ -29,15 +30,17 @@ from platoon_env.scenarios import long_platoon
 
 
 def _best(fn: Callable[[], CollisionNashSolution], repeats: int) -> tuple[
-    float, CollisionNashSolution
+    float, float, CollisionNashSolution
 ]:
+    """Best wall time and best CPU time (process_time) over ``repeats`` calls."""
     out = fn()  # warm-up (tables cache)
-    best = np.inf
+    best, best_cpu = np.inf, np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t0)
-    return best, out
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best, best_cpu, out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -50,23 +53,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"# collision Nash solver run time (T = 10 s); python {platform.python_version()}, "
           f"numpy {np.__version__}, {platform.processor() or platform.machine()}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
-    print("| N | dt | K | PI form | effort | time [s] | outer iterations | max residual "
-          "[m/s^2] | time without global search [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| N | dt | K | PI form | effort | wall [s] | CPU [s] | outer iterations | "
+          "max residual [m/s^2] | wall / CPU without global search [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in args.n:
         for dt in args.dt:
             for effort in args.efforts:
                 cfg = long_platoon(n_followers=n, dt=dt, effort=effort)
                 for mode in ("terminal", "running"):
-                    t, sol = _best(partial(solve_collision_nash, cfg, mode=mode),
-                                   args.repeats)
+                    t, c, sol = _best(partial(solve_collision_nash, cfg, mode=mode),
+                                      args.repeats)
                     extra = ""
                     if mode == "running":
-                        t2, _ = _best(partial(solve_collision_nash, cfg, mode="running",
-                                              global_search=False), args.repeats)
-                        extra = f"{t2:.3f}"
+                        t2, c2, _ = _best(partial(solve_collision_nash, cfg, mode="running",
+                                                  global_search=False), args.repeats)
+                        extra = f"{t2:.3f} / {c2:.3f}"
                     print(f"| {n} | {dt} | {cfg.n_steps} | {mode} | {effort} | {t:.3f} | "
-                          f"{sol.iterations} | {sol.residual:.1e} | {extra} |", flush=True)
+                          f"{c:.3f} | {sol.iterations} | {sol.residual:.1e} | {extra} |",
+                          flush=True)
     return 0
 
 
