@@ -257,10 +257,11 @@ def train_best_response(
     the training time."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import LinearSchedule
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
 
     from platoon_env.rl.policy import ObsNormalizer, SB3Policy
-    from platoon_env.rl.training import LinearSchedule, _activation
+    from platoon_env.rl.training import _activation
 
     torch.set_num_threads(int(bc.torch_threads))
     cfg = bc.scenario_config()
@@ -275,7 +276,7 @@ def train_best_response(
     lr = float(hp.pop("learning_rate", 5e-4))
     pk = dict(bc.policy_kwargs)
     pk["activation_fn"] = _activation(pk.get("activation_fn", "tanh"))
-    model = PPO("MlpPolicy", venv, learning_rate=LinearSchedule(lr), policy_kwargs=pk,
+    model = PPO("MlpPolicy", venv, learning_rate=LinearSchedule(lr, 0.0, 1.0), policy_kwargs=pk,
                 seed=bc.seed, device="cpu", verbose=0, **hp)
     t0 = time.perf_counter()
     model.learn(bc.total_timesteps, progress_bar=progress_bar)

@@ -184,6 +184,10 @@ def algo_class(name: str) -> Any:
         raise ValueError(f"unknown algorithm {name!r}; known: {sorted(classes)}") from None
 
 
+def _zero(_: float) -> float:
+    return 0.0
+
+
 def read_bundle_meta(path: str | os.PathLike[str]) -> dict[str, Any]:
     side = sidecar_path(path)
     if not side.exists():
@@ -213,7 +217,11 @@ def load_policy(
         raise FileNotFoundError(f"no saved model at {p}")
     meta = read_bundle_meta(p)
     cls = algo_class(meta["algo"])
-    model = cls.load(p, device="cpu")
+    # inference only: replace the pickled schedules (they may name classes of another
+    # version of this package)
+    model = cls.load(p, device="cpu", custom_objects={
+        "learning_rate": 0.0, "lr_schedule": _zero, "clip_range": _zero,
+    })
     norm = meta.get("obs_norm")
     obs_norm = None if norm is None else ObsNormalizer(
         norm["mean"], norm["var"], norm.get("clip", 10.0), norm.get("epsilon", 1e-8)

@@ -213,14 +213,13 @@ class TrainConfig:
 
 
 # ---------------------------------------------------------------------- pieces
-class LinearSchedule:
-    """Learning rate decaying linearly to 0 (picklable, unlike a lambda in a closure)."""
+def lr_schedule(tc: TrainConfig) -> Any:
+    """The learning rate (SB3's own ``LinearSchedule`` for ``"linear"``: a class that
+    unpickles without this package's modules)."""
+    from stable_baselines3.common.utils import LinearSchedule
 
-    def __init__(self, initial: float) -> None:
-        self.initial = float(initial)
-
-    def __call__(self, progress_remaining: float) -> float:
-        return self.initial * progress_remaining
+    lr = float(tc.algo_kwargs()["learning_rate"])
+    return LinearSchedule(lr, 0.0, 1.0) if tc.lr_schedule == "linear" else lr
 
 
 def _activation(name: Any) -> Any:
@@ -252,7 +251,7 @@ def make_model(tc: TrainConfig, venv: VecEnv, tensorboard_log: str | None) -> An
     """A fresh SB3 model for the run."""
     cls = algo_class(tc.algo)
     hp = tc.algo_kwargs()
-    lr = float(hp.pop("learning_rate"))
+    hp.pop("learning_rate")
     pk = tc.full_policy_kwargs()
     if "activation_fn" in pk:
         pk["activation_fn"] = _activation(pk["activation_fn"])
@@ -263,7 +262,7 @@ def make_model(tc: TrainConfig, venv: VecEnv, tensorboard_log: str | None) -> An
         hp["action_noise"] = NormalActionNoise(np.zeros(1), float(sigma) * np.ones(1))
     return cls(
         "MlpPolicy", venv,
-        learning_rate=LinearSchedule(lr) if tc.lr_schedule == "linear" else lr,
+        learning_rate=lr_schedule(tc),
         policy_kwargs=pk, seed=tc.seed, tensorboard_log=tensorboard_log, verbose=0,
         device="cpu", **hp,
     )
@@ -400,12 +399,15 @@ class ThroughputCallback(BaseCallback):
     def __init__(self) -> None:
         super().__init__()
         self.t0 = 0.0
+        self.c0 = 0.0
         self.seconds = 0.0
+        self.cpu_seconds = 0.0
         self.start_steps = 0
         self.steps = 0
 
     def _on_training_start(self) -> None:
         self.t0 = time.perf_counter()
+        self.c0 = time.process_time()
         self.start_steps = self.num_timesteps
 
     def _on_step(self) -> bool:
@@ -413,6 +415,7 @@ class ThroughputCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self.seconds = time.perf_counter() - self.t0
+        self.cpu_seconds = time.process_time() - self.c0
         self.steps = self.num_timesteps - self.start_steps
 
 
@@ -457,7 +460,8 @@ class TrainResult:
     model_path: Path
     best_path: Path | None
     timesteps: int
-    learn_seconds: float
+    learn_seconds: float  # wall time inside model.learn
+    learn_cpu_seconds: float  # CPU time of this process inside model.learn (all threads)
     eval_seconds: float
     steps_per_second: float  # inside model.learn, evaluation callbacks excluded
     steps_per_second_total: float  # inside model.learn, everything included
@@ -516,7 +520,10 @@ def train(
             raise FileNotFoundError(f"no VecNormalize statistics next to {rpath}")
         venv = VecNormalize.load(str(pkl), venv.venv)
         venv.training = True
-        model = algo_class(tc.algo).load(rpath, env=venv, device="cpu", tensorboard_log=tb)
+        model = algo_class(tc.algo).load(
+            rpath, env=venv, device="cpu", tensorboard_log=tb,
+            custom_objects={"learning_rate": lr_schedule(tc)},
+        )
         done = int(model.num_timesteps)
         # reproducible continuation (not bit-identical to an uninterrupted run: the
         # envs restart their episodes from fresh generators)
@@ -554,6 +561,7 @@ def train(
         best_path=(out / "best.zip") if (out / "best.zip").exists() else None,
         timesteps=int(model.num_timesteps),
         learn_seconds=learn_s,
+        learn_cpu_seconds=thr.cpu_seconds,
         eval_seconds=evaluator.seconds,
         steps_per_second=steps / max(learn_s - inside_eval, 1e-9) if steps else 0.0,
         steps_per_second_total=steps / max(learn_s, 1e-9) if steps else 0.0,
@@ -563,6 +571,7 @@ def train(
     (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
     if verbose:
         print(f"done: {steps} timesteps in {learn_s:.1f} s inside learn() "
+              f"({thr.cpu_seconds:.1f} s CPU) "
               f"({result.steps_per_second_total:.0f} steps/s; "
               f"{result.steps_per_second:.0f} steps/s without evaluation); held-out "
               f"mean J = {final['J_mean']:.4g}; saved {model_path}", flush=True)
