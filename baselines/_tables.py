@@ -149,6 +149,8 @@ class GameTables:
                 out = self.W_suffix[a, k0] / self.dt
             else:
                 out = np.einsum("kj,kl->jl", self.G[a, k0:], self.G[b, k0:]) / self.dt
+        elif a == b:
+            out = self.psi_remaining(a)[k0]
         else:
             s = (self.n_steps - k0) * self.dt
             out = gramian_batch(self.group_tau[a], self.group_tau[b], np.array([s]))[0]
@@ -156,6 +158,18 @@ class GameTables:
         if len(self._cache) > 100_000:
             self._cache.clear()
         self._cache[key] = out
+        return out
+
+    def psi_remaining(self, g: int) -> F64:
+        """Psi_g(T - t_k0) for every k0 = 0..K, (K+1, 3, 3): computed once, on first use
+        (so that continuous-time re-solves only look it up)."""
+        key = ("psi_remaining", g)
+        out = self._cache.get(key)
+        if out is None:
+            s = (self.n_steps - np.arange(self.n_steps + 1, dtype=float)) * self.dt
+            out = self.psi_table(g, np.asarray(s, dtype=float))
+            out.setflags(write=False)
+            self._cache[key] = out
         return out
 
     def psi_table(self, g: int, s: F64) -> F64:

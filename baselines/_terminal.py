@@ -63,8 +63,17 @@ class TerminalSolution(NamedTuple):
     success: bool  # a second-order local minimum to tolerance
 
 
+def _converged(f: float, g: F64, H: F64) -> bool:
+    """Second-order local minimum to rounding: H positive definite and the Newton
+    decrement g^T H^{-1} g / 2 (the predicted further decrease) below 1e-13 (1 + |f|)."""
+    ev = np.linalg.eigvalsh(H)
+    if ev[0] <= 0:
+        return False
+    return bool(0.5 * float(g @ np.linalg.solve(H, g)) <= 1e-13 * (1.0 + abs(f)))
+
+
 def _newton(
-    fun: Callable[[F64], tuple[float, F64, F64]], x0: F64, *, tol: float, maxiter: int
+    fun: Callable[[F64], tuple[float, F64, F64]], x0: F64, *, maxiter: int
 ) -> tuple[F64, float, bool]:
     """Damped Newton with the exact Hessian (Levenberg shift if it is not positive
     definite) and Armijo backtracking; pure numpy, for the tiny whitened problem."""
@@ -72,10 +81,10 @@ def _newton(
     f, g, H = fun(x)
     n = x.size
     for _ in range(maxiter):
-        ev = np.linalg.eigvalsh(H)
-        if np.max(np.abs(g)) <= tol * (1.0 + abs(f)) and ev[0] > 0:
+        if _converged(f, g, H):
             return x, f, True
-        shift = max(0.0, 1e-10 - float(ev[0])) * 1.5
+        ev0 = float(np.linalg.eigvalsh(H)[0])
+        shift = max(0.0, 1e-10 - ev0) * 1.5
         p = np.linalg.solve(H + shift * np.eye(n), -g)
         step, slope = 1.0, float(g @ p)
         if slope >= 0:  # not a descent direction (numerically): fall back to -g
@@ -86,14 +95,10 @@ def _newton(
             if f_new <= f + 1e-4 * step * slope:
                 break
             step *= 0.5
-        else:
-            return x, f, bool(np.max(np.abs(g)) <= 1e-8 * (1.0 + abs(f)) and ev[0] > 0)
-        if abs(f - f_new) <= 1e-16 * (1.0 + abs(f)) and np.max(np.abs(step * p)) < 1e-14:
-            x, f, g, H = x_new, f_new, g_new, H_new
+        else:  # no decrease representable: stop here
             break
         x, f, g, H = x_new, f_new, g_new, H_new
-    ev0 = float(np.linalg.eigvalsh(H)[0])
-    return x, f, bool(np.max(np.abs(g)) <= 1e-8 * (1.0 + abs(f)) and ev0 > 0)
+    return x, f, _converged(f, g, H)
 
 
 def minimize_terminal_ca(
@@ -107,7 +112,6 @@ def minimize_terminal_ca(
     *,
     y_starts: tuple[F64, ...] = (),
     multi_start: bool = True,
-    tol: float = 1e-13,
     maxiter: int = 200,
 ) -> TerminalSolution:
     """argmin_lam omega|y|^2 + c(y) + lam^T Gamma lam with y = b + Gamma lam (numerical).
@@ -121,7 +125,8 @@ def minimize_terminal_ca(
     around the collision bump's centre r_hat - d_hat (unless ``multi_start=False``), and
     ``y_starts``; the best local minimum is returned. This is a local method: the result
     is an upper bound on the true minimum (so a best-response gain computed with it is a
-    lower bound). ``success``: gradient ~ 0 and Hessian positive definite there.
+    lower bound). ``success``: Hessian positive definite and Newton decrement at
+    rounding level there (among starts whose costs tie to 1e-12, a converged one wins).
     """
     s, V = np.linalg.eigh(0.5 * (gamma + gamma.T))
     keep = s > max(float(s.max()), 0.0) * 1e-14
@@ -154,13 +159,11 @@ def minimize_terminal_ca(
             for sign in (1.0, -1.0):
                 starts.append(eta_for(centre + sign * width * np.eye(3)[j]))
     starts.extend(eta_for(np.asarray(y0, dtype=float)) for y0 in y_starts)
-    best: tuple[float, F64, bool] | None = None
-    for eta0 in starts:
-        eta, f, ok = _newton(fun, eta0, tol=tol, maxiter=maxiter)
-        if best is None or f < best[0]:
-            best = (f, eta, ok)
-    assert best is not None
-    eta = best[1]
+    results = [_newton(fun, eta0, maxiter=maxiter) for eta0 in starts]
+    fmin = min(r[1] for r in results)
+    tied = [r for r in results if r[1] <= fmin + 1e-12 * (1.0 + abs(fmin))]
+    eta, f_best, ok = min(tied, key=lambda r: (not r[2], r[1]))
+    best = (f_best, eta, ok)
     lam = V[:, keep] @ (eta / np.sqrt(s[keep]))
     y = b + R @ eta
     return TerminalSolution(lam, y, best[0], best[2])

@@ -202,3 +202,18 @@ def test_continuous_prediction_between_grid_points() -> None:
     plain_loop(cfg, disc)
     with pytest.raises(NotImplementedError):
         disc.predicted_state_at(ts)
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10**6), effort=st.sampled_from(EFFORTS))
+def test_terminal_ca_nash_random(seed: int, effort: str) -> None:
+    """The terminal-CA equilibrium on random heterogeneous scenarios: its predicted PI is
+    the env's, and the numerical best responses (started again, also from the realised
+    terminal state) find no gain."""
+    cfg = random_config(seed, effort=effort, collision_avoidance="terminal")
+    pol = ExactNash(cfg, collision="terminal", precise=True)
+    out = plain_loop(cfg, pol)
+    np.testing.assert_allclose(pol.predicted_pi()["total"], out["pi"], rtol=1e-9)
+    res = nash_conv(cfg, pol)
+    assert res.numerical and res.converged.all()
+    assert abs(res.mean) < 1e-8 * max(1.0, res.pi_policy.sum())

@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.integrate
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from baselines import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
 from baselines.paper import collision_risk
@@ -192,3 +194,21 @@ def test_theorems_need_equal_lags() -> None:
     for cls in (PaperNash, PaperEstimatedNash, PaperEstimatedNashTimeVarying):
         with pytest.raises(ValueError, match="engine lag"):
             cls(cfg)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_paper_controllers_on_random_homogeneous_platoons(seed: int) -> None:
+    """Random equal-lag scenarios: the corrected trajectories match the env (dt = 0.05,
+    O(dt^2)), the published ones agree with them at t = 0 and T only."""
+    cfg = random_config(seed, heterogeneous=False, leader=False, dt=0.05)
+    for cls in CLOSED_FORM:
+        pol = cls(cfg, precise=True)
+        out = plain_loop(cfg, pol)
+        y = game.errors(out["x"], cfg.spacing)
+        scale = max(1.0, float(np.abs(y).max()))
+        assert np.abs(pol.corrected_error_trajectory() - y).max() < 2e-3 * scale
+        assert np.abs(pol.predicted_trajectory() - out["x"]).max() < 2e-3 * scale
+        pub = pol.published_error_trajectory()
+        np.testing.assert_allclose(pub[[0, -1]], pol.corrected_error_trajectory()[[0, -1]],
+                                   atol=1e-9 * scale)
