@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines._tables import GameTables, make_tables
+from platoon_env import game
 from platoon_env.config import PlatoonConfig
 from platoon_env.env import PlatoonParallelEnv, agent_name
 
@@ -77,6 +78,35 @@ class AnalyticPolicy(Policy, Protocol):
         self, effort: str | None = None, collision_avoidance: str | None = None
     ) -> dict[str, F64]:
         """Predicted PI components per follower, as :func:`platoon_env.game.performance_index`."""
+        ...
+
+
+class Plan(Protocol):
+    """What a (re-)solve produces: the inputs it sends and what it predicts."""
+
+    @property
+    def k0(self) -> int:
+        """The step the plan was made at."""
+        ...
+
+    def inputs(self, k: int) -> F64:
+        """Followers' inputs (N,) [m/s^2] on step k."""
+        ...
+
+    def input_table(self) -> F64:
+        """Inputs (steps, N+1) from k0 on, leader first."""
+        ...
+
+    def terminal_error(self) -> F64:
+        """Predicted y_i(T), (N, 3)."""
+        ...
+
+    def trajectory(self) -> F64:
+        """Predicted states (K - k0 + 1, N+1, 3) on the env grid."""
+        ...
+
+    def effort(self, mode: str) -> F64:
+        """Predicted effort integral (N,) of ``mode`` ("absolute" or "relative")."""
         ...
 
 
@@ -222,10 +252,10 @@ class PlanPolicy(BaselinePolicy):
         self, config: PlatoonConfig, *, resolve_every: int | None = None, precise: bool = False
     ) -> None:
         super().__init__(config, resolve_every=resolve_every, precise=precise)
-        self._plan: Any = None
-        self._initial_plan: Any = None
+        self._plan: Plan | None = None
+        self._initial_plan: Plan | None = None
 
-    def _make_plan(self, x: F64, k: int) -> Any:
+    def _make_plan(self, x: F64, k: int) -> Plan:
         raise NotImplementedError
 
     def _solve(self, x: F64, k: int, *, initial: bool) -> None:
@@ -235,7 +265,7 @@ class PlanPolicy(BaselinePolicy):
             self._initial_plan = plan
 
     def _inputs(self, k: int, x: F64 | None) -> F64:
-        return np.asarray(self._plan.inputs(k), dtype=float)
+        return np.asarray(self.plan.inputs(k), dtype=float)
 
     @property
     def plan(self) -> Any:
@@ -281,13 +311,12 @@ class PlanPolicy(BaselinePolicy):
 
 
 def predicted_pi_from(
-    tables: GameTables, plan: Any, effort: str | None, collision_avoidance: str | None
+    tables: GameTables, plan: Plan, effort: str | None, collision_avoidance: str | None
 ) -> dict[str, F64]:
+    """PI components (N,) predicted by ``plan`` (see :meth:`PlanPolicy.predicted_pi`)."""
     cfg = tables.config
     effort = cfg.effort if effort is None else effort
     ca_mode = cfg.collision_avoidance if collision_avoidance is None else collision_avoidance
-    from platoon_env import game
-
     eff = np.asarray(plan.effort(effort), dtype=float)
     yT = np.asarray(plan.terminal_error(), dtype=float)
     term = game.terminal_error_cost(yT, tables.omega)

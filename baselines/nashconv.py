@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import inspect
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -423,5 +423,3 @@ def nash_conv(
         rollouts=tuple(rolls),
     )
 
-
-PolicyFactory = Callable[[PlatoonConfig], Any]

@@ -359,11 +359,14 @@ class PaperEstimatedNashTimeVarying(_PaperBase):
 
     # ------------------------------------------------------------ policy
     def _make_plan(self, x: F64, k: int) -> _TVPlan:
-        span = self.tables.n_steps - k if self.resolve_every is None else self.resolve_every
-        if k == self._k_reset:
+        if k == self._k_reset:  # the reset plan covers the horizon (for predicted_inputs)
             self._y0 = self.errors(x)
             self._integrated = None
-        return _TVPlan(self, x, k, span if k != self._k_reset else self.tables.n_steps - k)
+            self._fine = None
+            span = self.tables.n_steps - k
+        else:  # a re-solve only needs the steps until the next one
+            span = self.resolve_every or self.tables.n_steps - k
+        return _TVPlan(self, x, k, span)
 
     # ------------------------------------------------------------ predictions
     def published_error_trajectory(self) -> F64:
