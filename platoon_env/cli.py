@@ -1,44 +1,106 @@
-"""The ``platoon-env`` command line: ``reproduce`` (the main job), ``train``,
-``evaluate`` and ``bench``. Library logic lives in the package; this is glue."""
+"""The ``platoon-env`` command line. Library logic lives in the package; this is glue.
+
+Subcommands:
+  reproduce  the main job: the paper's Section V example in the env, every controller
+             compared, a Markdown report with figures (``platoon_env.report``)
+  train      train an SB3 agent (``platoon_env.rl``; needs the ``rl`` extra)
+  evaluate   evaluate baselines and saved agents on seeded scenarios
+  bench      the speed benchmark (``scripts/benchmark.py`` of a source checkout)
+"""
 
 from __future__ import annotations
 
 import argparse
+import runpy
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
-import numpy as np
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from platoon_env.report import reproduce
+
+    res = reproduce(args.out, n_random=args.n_random, dt=args.dt,
+                    nashconv=not args.no_nashconv, include_rl=not args.no_rl,
+                    quiet=args.quiet)
+    print(f"\nreport: {res.out / 'report.md'}")
+    for c in res.claims:
+        print(f"  [{c.verdict}] {c.claim}")
+    print(f"main job finished in {res.wall_time:.1f} s "
+          f"({res.wall_time / 60:.2f} min; target < 5 min on 2 CPU cores)")
+    return 0
 
 
-def _rollout_pi(args: argparse.Namespace) -> int:
-    from platoon_env import make_config, parallel_env
+def _train(args: argparse.Namespace) -> int:
+    from platoon_env.rl.cli import run_train
 
-    cfg = make_config(args.scenario)
-    env = parallel_env(cfg)
-    obs, infos = env.reset(seed=args.seed)
-    while env.agents:
-        obs, _, _, _, infos = env.step({a: np.zeros(1, np.float32) for a in env.agents})
-    print(f"scenario {cfg.name}: zero-input rollout, T = {cfg.horizon} s, dt = {cfg.dt} s")
-    for a, info in infos.items():
-        print(f"  {a}: J = {info['pi']:.6g}  min gap = {info['min_gap']:.3f} m  "
-              f"collided = {info['collided']}")
+    return int(run_train(args))
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from platoon_env.evaluation import run_evaluate
+
+    return int(run_evaluate(args))
+
+
+def _bench(args: argparse.Namespace) -> int:
+    script = Path(__file__).resolve().parents[1] / "scripts" / "benchmark.py"
+    if not script.exists():
+        print("platoon-env bench needs a source checkout (scripts/benchmark.py)",
+              file=sys.stderr)
+        return 2
+    sys.argv = [str(script), *args.bench_args]
+    runpy.run_path(str(script), run_name="__main__")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="platoon-env",
-        description="Jond's platoon differential game as a multi-agent RL environment.",
+        description="Jond's predecessor-following platoon differential game as a "
+                    "multi-agent RL environment: reproduce the paper, train, evaluate, "
+                    "benchmark.",
     )
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("reproduce", help="reproduce the paper's Section V example and "
-                       "compare every controller (the main job)")
-    r.add_argument("--scenario", default="paper_example",
-                   help="config preset (default: paper_example)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the env's RNG")
-    r.add_argument("--out", default="out", help="output folder (default: out/)")
-    r.set_defaults(func=_rollout_pi)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser(
+        "reproduce", help="the main job: reproduce the paper's Section V example and "
+        "compare every controller (writes OUT/report.md, figures, tables)",
+        description="Reproduce the paper's Section V example in the env (Fig. 2, 3, 4 "
+                    "with the published formulas' curves over the integrated ones), "
+                    "compare every baseline and the shipped RL agent on it and on seeded "
+                    "random scenarios, and write a Markdown report of which claims the env "
+                    "confirms.")
+    r.add_argument("--out", default="out", help="output folder (default: out)")
+    r.add_argument("--n-random", type=int, default=20,
+                   help="seeded random scenarios around the paper example (default: 20)")
+    r.add_argument("--dt", type=float, default=0.01,
+                   help="env step of the paper example [s] (default: 0.01)")
+    r.add_argument("--no-nashconv", action="store_true", help="skip NashConv columns")
+    r.add_argument("--no-rl", action="store_true", help="leave the shipped RL agent out")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=_reproduce)
+
+    from platoon_env.rl.cli import add_train_arguments  # imports no torch
+
+    t = sub.add_parser("train", help="train an SB3 agent (PPO/SAC/TD3), one policy shared "
+                       "by all followers (needs the rl extra)")
+    add_train_arguments(t)
+    t.set_defaults(func=_train)
+
+    from platoon_env.evaluation import add_evaluate_arguments
+
+    e = sub.add_parser("evaluate", help="evaluate baselines and saved agents on seeded "
+                       "scenarios (Markdown/CSV/JSON tables, PNG plots)")
+    add_evaluate_arguments(e)
+    e.set_defaults(func=_evaluate)
+
+    b = sub.add_parser("bench", help="speed benchmark against MPE, VMAS and the numpy "
+                       "floor (arguments go to scripts/benchmark.py, e.g. --quick)")
+    b.add_argument("bench_args", nargs=argparse.REMAINDER,
+                   help="arguments of scripts/benchmark.py (e.g. --quick)")
+    b.set_defaults(func=_bench)
     return p
 
 
