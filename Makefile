@@ -4,6 +4,10 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
+# One BLAS thread per process: scipy's small dense kernels (expm, L-BFGS-B) slow down
+# 50-100x on a shared 2-core machine when OpenBLAS spins up threads.
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)

@@ -7,7 +7,7 @@ Importing the package registers:
   ``pettingzoo.make("aec", "platoon_env/platoon-v0")``;
 * Gymnasium: ``gymnasium.make("platoon_env:Platoon-v0")`` (centralised, random initial
   states around the paper example, dt = 0.1) and ``"platoon_env:PlatoonPaper-v0"``
-  (centralised, the paper's exact example, dt = 0.01).
+  (centralised, the paper's exact example, dt = 0.01, u_max = 50 m/s^2).
 """
 
 from __future__ import annotations
@@ -48,14 +48,20 @@ def _register() -> None:
         registry = pettingzoo.parallel_registry if kind == "parallel" else pettingzoo.aec_registry
         if PETTINGZOO_ID not in registry:
             pettingzoo.register(kind, PETTINGZOO_ID, entry_point=f"platoon_env.env:{entry}")  # type: ignore[arg-type]
-    for gid, scenario in ((GYM_ID, "paper_random"), (GYM_PAPER_ID, "paper_example")):
+    # The centralised views use normalised actions; the paper view gets the RL bound
+    # (50 m/s^2) so that action 1 is a physical input (the paper's game has no bound).
+    views = (
+        (GYM_ID, {"scenario": "paper_random"}),
+        (GYM_PAPER_ID, {"scenario": "paper_example", "u_max": 50.0}),
+    )
+    for gid, kwargs in views:
         if gid not in gymnasium.registry:
             gymnasium.register(
                 id=gid,
                 entry_point="platoon_env.gym_env:CentralizedPlatoonEnv",
                 # gym.make_vec(gid, num_envs=B): B platoons on the batched core
                 vector_entry_point="platoon_env.vector:vector_env",
-                kwargs={"scenario": scenario},
+                kwargs=kwargs,
                 disable_env_checker=False,
             )
 

@@ -40,9 +40,16 @@ _ACTION_SCALES = ("absolute", "normalized")
 #: terminal weights omega_i in {3, ..., 8}, and keeps f(y) of eq. (func-f) <= 100.
 DEFAULT_EPSILON = 0.1
 
-#: Default control bound [m/s^2 of commanded acceleration]. Large enough that no shipped
-#: baseline is clipped on the paper example (checked by tests/test_config.py).
-DEFAULT_U_MAX = 50.0
+#: Default control bound [m/s^2 of commanded acceleration]. The paper's game has no
+#: input bound, and the default must not clip any shipped baseline on the paper example:
+#: the largest input any of them asks for there is 8.8e4 m/s^2 (the closed-loop
+#: re-solve of eq. Nash-est-t, see docs/baselines.md; the sane controllers need < 5).
+#: RL scenarios set a physical bound instead (``paper_random``: 50 m/s^2). Checked by
+#: tests/test_baselines_interface.py::test_default_u_max_on_the_paper_example.
+DEFAULT_U_MAX = 1.0e6
+
+#: The bound of the RL scenarios (with ``action_scale="normalized"``, action 1 = 50 m/s^2).
+RL_U_MAX = 50.0
 
 
 def _per_follower(name: str, value: Any, n: int) -> tuple[float, ...]:
@@ -358,8 +365,11 @@ def paper_example(**overrides: Any) -> PlatoonConfig:
 
 def paper_random(**overrides: Any) -> PlatoonConfig:
     """RL scenario: the paper example on a coarser grid (dt = 0.1, K = 100 steps) with
-    random initial states around it: sigma = (0.5 m, 0.5 m/s, 0.3 m/s^2) per follower."""
-    base: dict[str, Any] = dict(dt=0.1, init_noise=(0.5, 0.5, 0.3), name="paper_random")
+    random initial states around it: sigma = (0.5 m, 0.5 m/s, 0.3 m/s^2) per follower,
+    and a physical input bound u_max = :data:`RL_U_MAX`."""
+    base: dict[str, Any] = dict(
+        dt=0.1, init_noise=(0.5, 0.5, 0.3), u_max=RL_U_MAX, name="paper_random"
+    )
     base.update(overrides)
     return paper_example(**base)
 

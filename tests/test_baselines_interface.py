@@ -18,10 +18,11 @@ from baselines.registry import ANALYTIC
 from platoon_env import PlatoonParallelEnv, paper_example
 from tests.test_baselines_helpers import plain_loop, random_config
 
-#: Shipped baselines that exceed the default u_max on the paper example, as published
-#: (docs/baselines.md): eq. (Nash-est-t) starts at |u_4(0)| = 689 m/s^2, and the
-#: closed-loop re-solve of eq. (terminal-state-est) meets a near-singular estimate.
-EXCEED_U_MAX = {"paper_estimated_nash_tv", "paper_estimated_nash_tv_cl", "paper_estimated_nash_cl"}
+#: Shipped baselines that ask for more than a physical 50 m/s^2 on the paper example, as
+#: published (docs/baselines.md): eq. (Nash-est-t) starts at |u_4(0)| = 689 m/s^2 (its
+#: re-solve: 8.8e4), and the closed-loop re-solve of eq. (terminal-state-est) meets a
+#: near-singular estimate (92 m/s^2). The default bound clips none of them.
+EXCEED_PHYSICAL = {"paper_estimated_nash_tv", "paper_estimated_nash_tv_cl", "paper_estimated_nash_cl"}
 
 
 def _kwargs(name: str) -> dict[str, Any]:
@@ -52,13 +53,14 @@ def test_every_baseline_in_a_plain_loop(name: str) -> None:
 
 @pytest.mark.parametrize("name", available_baselines())
 def test_default_u_max_on_the_paper_example(name: str) -> None:
-    cfg = paper_example()  # dt = 0.01, u_max = DEFAULT_U_MAX = 50
+    cfg = paper_example()  # dt = 0.01, u_max = DEFAULT_U_MAX
     pol = make_baseline(name, cfg, precise=True, **_kwargs(name))
-    umax = np.abs(plain_loop(cfg, pol)["u"][:, 1:]).max()
-    if name in EXCEED_U_MAX:
-        assert umax == pytest.approx(cfg.u_max)  # clipped
+    out = plain_loop(cfg, pol)
+    umax = np.abs(out["u"][:, 1:]).max()
+    assert umax < cfg.u_max, umax  # the default bound clips no shipped baseline
+    if name in EXCEED_PHYSICAL:
+        assert umax > 50.0
     else:
-        assert umax < cfg.u_max, umax
         assert umax < 5.0  # measured: every other baseline stays below 4.2 m/s^2
 
 

@@ -111,7 +111,7 @@ def test_time_varying_published_trajectory_is_z() -> None:
 
 def test_time_varying_inputs_at_t0() -> None:
     """At t = 0, z = y(0): xi_i(0) ~ -omega_i B^T e^{TA^T} y_i(0), i.e. u_1(0) = 168.0
-    and u_4(0) = 688.7 m/s^2 on the paper example, far beyond u_max = 50."""
+    and u_4(0) = 688.7 m/s^2 on the paper example, far beyond a physical bound of 50."""
     cfg = paper_example(dt=0.01)
     pol = PaperEstimatedNashTimeVarying(cfg, precise=True)
     env = PlatoonParallelEnv(cfg)
@@ -129,7 +129,8 @@ def test_time_varying_inputs_at_t0() -> None:
     np.testing.assert_allclose(xi0, -(lam @ g), rtol=1e-12)
     u0 = -np.cumsum(xi0)
     np.testing.assert_allclose(u0[[0, 3]], [167.99, 688.70], atol=0.01)
-    assert np.abs(pol.predicted_inputs()).max() > cfg.u_max
+    assert np.abs(pol.predicted_inputs()).max() > 50.0
+    assert np.abs(pol.predicted_inputs()).max() < cfg.u_max  # the default bound: no clip
 
 
 def test_time_varying_integration_matches_solve_ivp() -> None:
@@ -170,8 +171,8 @@ def test_time_varying_published_vs_integration() -> None:
     assert errs[0] / errs[1] > 3.5
 
 
-def test_time_varying_default_bound_clips() -> None:
-    pol, out = _run(PaperEstimatedNashTimeVarying, 0.01)
+def test_time_varying_physical_bound_clips() -> None:
+    pol, out = _run(PaperEstimatedNashTimeVarying, 0.01, u_max=50.0)
     assert any(out["infos"][a]["clipped"] for a in out["infos"]) or np.abs(
         out["u"]).max() == pytest.approx(50.0)
 
@@ -180,13 +181,17 @@ def test_estimated_nash_closed_loop_hits_singular_estimate() -> None:
     """Re-solving eq. (terminal-state-est) from the current state: at t = 3.79 s the free
     response of vehicle 1 passes the collision bump, mu_1 f_hat ~ omega_1, the matrix
     I + (omega_1 - mu_1 f_hat) Psi(T - t) is nearly singular and the input clips."""
-    cfg = paper_example(dt=0.01)
+    cfg = paper_example(dt=0.01, u_max=50.0)
     pol = PaperEstimatedNash(cfg, resolve_every=1, precise=True)
     out = plain_loop(cfg, pol)
     u1 = out["u"][:, 1]
     k = int(np.argmax(np.abs(u1)))
     assert abs(u1[k]) == pytest.approx(cfg.u_max)
     assert abs(k * cfg.dt - 3.79) < 0.05
+    # under the default (paper-like, unbounded in practice) bound it asks for ~92 m/s^2
+    cfg = paper_example(dt=0.01)
+    out = plain_loop(cfg, PaperEstimatedNash(cfg, resolve_every=1, precise=True))
+    assert 50.0 < np.abs(out["u"][:, 1:]).max() < cfg.u_max
 
 
 def test_theorems_need_equal_lags() -> None:

@@ -238,7 +238,7 @@ def test_out_of_range_actions_clipped_and_reported() -> None:
     env = parallel_env(paper_example(dt=0.1))
     env.reset()
     act = {a: np.zeros(1, np.float32) for a in env.agents}
-    act["vehicle_2"] = np.array([1e3], np.float32)
+    act["vehicle_2"] = np.array([2 * env.config.u_max], np.float32)
     _, _, _, _, infos = env.step(act)
     assert infos["vehicle_2"]["clipped"] and not infos["vehicle_1"]["clipped"]
     assert infos["vehicle_2"]["u"] == env.config.u_max
