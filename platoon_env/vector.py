@@ -62,6 +62,7 @@ from platoon_env import sim
 from platoon_env.config import PlatoonConfig, make_config
 from platoon_env.env import action_space as agent_action_space
 from platoon_env.env import observation_space as agent_observation_space
+from platoon_env.sim import sample_initial_states_per_platoon
 
 if TYPE_CHECKING:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
@@ -101,43 +102,6 @@ def _check_count(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
-
-
-def sample_initial_states_per_platoon(
-    config: PlatoonConfig, rngs: Sequence[np.random.Generator], max_tries: int = 1000
-) -> F64:
-    """Initial states (len(rngs), N+1, 3), platoon b drawn from its own ``rngs[b]``.
-
-    Draw for draw what :func:`platoon_env.sim.sample_initial_states` does with a batch
-    of one (the ParallelEnv's reset), so platoon b matches the env owning ``rngs[b]``:
-    each try consumes N * 3 standard normals of that platoon's generator and a draw that
-    breaks the order or a safe distance is redrawn from the same generator. The Python
-    loop runs over platoons only to call each generator (a reset, once an episode); the
-    acceptance test is vectorised.
-    """
-    n_b = len(rngs)
-    x0 = np.broadcast_to(config.x0, (n_b,) + config.x0.shape).copy()  # (b, N+1, 3)
-    if not config.random_init or n_b == 0:
-        return x0
-    sigma = np.array(config.init_noise)  # (3,)
-    safe = np.array(config.safe_distance)  # (N,)
-    todo = np.arange(n_b)
-    noise = np.empty((n_b, config.n_followers, 3))
-    for _ in range(max_tries):
-        draws = noise[: todo.size]
-        for row, b in enumerate(todo.tolist()):
-            rngs[b].standard_normal(out=draws[row])
-        cand = config.x0[None].repeat(todo.size, axis=0)
-        cand[:, 1:, :] += draws * sigma
-        ok = np.all(cand[:, :-1, 0] - cand[:, 1:, 0] > safe, axis=1)
-        x0[todo[ok]] = cand[ok]
-        todo = todo[~ok]
-        if todo.size == 0:
-            return x0
-    raise RuntimeError(
-        f"could not draw an initial state with every gap > safe_distance in {max_tries} "
-        f"tries (init_noise={config.init_noise}); reduce init_noise"
-    )
 
 
 def _check_initial_states(config: PlatoonConfig, x0: Any, n_b: int) -> F64:
