@@ -240,6 +240,7 @@ class _Game:
     rho: F64  # (K+1,) weights of c(y_k) in J
     mode: str
     effort: str
+    config: PlatoonConfig
 
 
 def _rho(mode: str, K: int, dt: float) -> F64:
@@ -287,7 +288,7 @@ def _make_game(
                                 Bd[:, 1], Bd[:, 2]), x0=x, u_leader=lu, spacing=d,
         shift=d - np.array(config.safe_distance), omega=np.array(config.omega),
         mu=np.array(config.mu), eps=config.epsilon, rho=_rho(mode, K, config.dt),
-        mode=mode, effort=effort,
+        mode=mode, effort=effort, config=config,
     )
 
 
@@ -832,6 +833,8 @@ def _global_sweep(
             starts.append(ut)
         full = np.concatenate([g.u_leader[:, None], u], axis=1)
         starts.append(full[:, i - 1] if g.effort == "relative" else np.zeros(g.K))
+        # the other side of the bump: the best quadratic plan that never collides
+        starts.append(_collision_free_start(g.config, i, X, full, g.mode, g.effort))
         b = _single(g, i, u, X, len(starts))
         U, res, curv, _ = _newton_br(b, np.array(starts), tol, max_iter)
         J = _cost(b, _rollout(b, U), U)
@@ -1116,15 +1119,18 @@ def best_response_lbfgs(
 
     Uses a convolution form of the dynamics and an adjoint-by-correlation gradient (no
     code shared with the Riccati-Newton solver), within the action box [-u_max, u_max].
-    Starts: the realised inputs, zero, a = u_{i-1}, ``starts`` and ``n_random`` random
-    draws. Returns the lowest (J_i, u_i) found.
+    Starts: the realised inputs, zero, a = u_{i-1}, the minimiser of the quadratic part
+    over the collision-free inputs (the other side of the collision bump), ``starts``
+    and ``n_random`` random draws. Returns the lowest (J_i, u_i) found.
     """
     mode_ = config.collision_avoidance if mode is None else mode
     effort_ = config.effort if effort is None else effort
     prob = _conv_problem(config, i, X, u_full, mode_, effort_)
     K = u_full.shape[0]
     rng = np.random.default_rng(seed)
-    x_starts = [u_full[:, i], np.zeros(K), prob.a, *[np.asarray(s) for s in starts]]
+    x_starts = [u_full[:, i], np.zeros(K), prob.a,
+                _collision_free_start(config, i, X, u_full, mode_, effort_),
+                *[np.asarray(s) for s in starts]]
     x_starts += [u_full[:, i] + rng.normal(0.0, 1.0, K) for _ in range(n_random)]
     bounds = [(-config.u_max, config.u_max)] * K
     best = (np.inf, x_starts[0])
@@ -1422,6 +1428,74 @@ class ConstrainedBestResponse:
     pi_realised: float
 
 
+class _CollisionFreeQP:
+    """The convex part of vehicle i's problem over its collision-free inputs:
+    min J_q(u) = u^T H u / 2 + c^T u + const s.t. A u <= b, with H = 2 dt I + 2 omega G G^T
+    (H^{-1} by Woodbury), gaps gap_k = y_free,p(k) + d - (S_k u)_p >= r_min and, with
+    ``box``, |u_k| <= u_max. Solved through its dual (L-BFGS-B over lambda >= 0)."""
+
+    def __init__(self, prob: _ConvProblem, d: float, r_min: float, u_max: float,
+                 box: bool) -> None:
+        K = prob.a.size
+        dt, om = prob.dt, prob.omega
+        h = prob.h
+        idx = np.arange(K)[:, None] - np.arange(K)[None, :]
+        self.Sp = np.where(idx >= 0, h[np.clip(idx, 0, None), 0], 0.0)  # S[k-1, j]
+        self.Gm = h[::-1]  # (K, 3): G[j] = h[K-1-j]
+        self.yKf = prob.y_free[-1]
+        gap_b = prob.y_free[1:, 0] + d - r_min
+        if box:
+            self.A = np.vstack([self.Sp, np.eye(K), -np.eye(K)])
+            self.b = np.concatenate([gap_b, np.full(2 * K, u_max)])
+        else:
+            self.A, self.b = self.Sp, gap_b
+        self.c = -2.0 * dt * prob.a - 2.0 * om * (self.Gm @ self.yKf)
+        self.const = dt * float(prob.a @ prob.a) + om * float(self.yKf @ self.yKf)
+        self.M = np.linalg.inv(dt / om * np.eye(3) + self.Gm.T @ self.Gm)
+        self.dt = dt
+
+    def Hinv(self, v: F64) -> F64:
+        return np.asarray((v - self.Gm @ (self.M @ (self.Gm.T @ v))) / (2.0 * self.dt))
+
+    def primal(self, lam: F64) -> F64:
+        """argmin_u of the Lagrangian at lam."""
+        return -self.Hinv(self.c + self.A.T @ lam)
+
+    def neg_dual(self, lam: F64) -> tuple[float, F64]:
+        w = self.c + self.A.T @ lam
+        Hw = self.Hinv(w)
+        val = self.const - 0.5 * float(w @ Hw) - float(lam @ self.b)
+        return -val, -(self.A @ (-Hw) - self.b)
+
+    def solve(self) -> tuple[F64, float]:
+        """(lambda >= 0, dual value): a rigorous lower bound on min J_q over the set
+        (+inf when the dual is unbounded, i.e. the set is empty)."""
+        m = self.A.shape[0]
+        res = scipy.optimize.minimize(
+            self.neg_dual, np.zeros(m), jac=True, method="L-BFGS-B",
+            bounds=[(0.0, None)] * m,
+            options={"maxiter": 20000, "maxfun": 40000, "ftol": 1e-15, "gtol": 1e-12},
+        )
+        lam = np.maximum(res.x, 0.0)
+        lb = -float(self.neg_dual(lam)[0])
+        if not np.isfinite(lb) or lb > 1e12:
+            lb = float("inf")
+        return lam, lb
+
+
+def _collision_free_start(
+    config: PlatoonConfig, i: int, X: F64, u_full: F64, mode: str, effort: str
+) -> F64:
+    """A start on the collision-free side of the bump: the minimiser of the quadratic
+    part of J_i over the inputs that keep every gap >= r_i (no box)."""
+    prob = _conv_problem(config, i, X, u_full, mode, effort)
+    qp = _CollisionFreeQP(prob, float(config.spacing[i - 1]),  # type: ignore[index]
+                          float(config.safe_distance[i - 1]), config.u_max,  # type: ignore[index]
+                          box=False)
+    lam, lb = qp.solve()
+    return qp.primal(lam) if np.isfinite(lb) else np.asarray(u_full[:, i], dtype=float)
+
+
 def _constrained_best_response(
     config: PlatoonConfig,
     i: int,
@@ -1444,38 +1518,10 @@ def _constrained_best_response(
     d = float(config.spacing[i - 1])  # type: ignore[index]
     r = float(config.safe_distance[i - 1])  # type: ignore[index]
     pi = prob.cost_grad(u_full[:, i])[0]
-    h = prob.h
-    # S[k-1, j] = h[k-1-j] (position row of S_k), k = 1..K
-    idx = np.arange(K)[:, None] - np.arange(K)[None, :]
-    Sp = np.where(idx >= 0, h[np.clip(idx, 0, None), 0], 0.0)
-    Gm = h[::-1]  # (K, 3): G[j] = h[K-1-j]
-    yKf = prob.y_free[-1]
-    A = np.vstack([Sp, np.eye(K), -np.eye(K)])
-    b = np.concatenate([prob.y_free[1:, 0] + d - r - margin, np.full(2 * K, config.u_max)])
-    c = -2.0 * dt * prob.a - 2.0 * om * (Gm @ yKf)
-    const = dt * float(prob.a @ prob.a) + om * float(yKf @ yKf)
-    M = np.linalg.inv(dt / om * np.eye(3) + Gm.T @ Gm)
-
-    def Hinv(v: F64) -> F64:
-        return np.asarray((v - Gm @ (M @ (Gm.T @ v))) / (2.0 * dt))
-
-    def neg_dual(lam: F64) -> tuple[float, F64]:
-        w = c + A.T @ lam
-        Hw = Hinv(w)
-        val = const - 0.5 * float(w @ Hw) - float(lam @ b)
-        u = -Hw
-        return -val, -(A @ u - b)
-
-    res = scipy.optimize.minimize(
-        neg_dual, np.zeros(A.shape[0]), jac=True, method="L-BFGS-B",
-        bounds=[(0.0, None)] * A.shape[0],
-        options={"maxiter": 20000, "maxfun": 40000, "ftol": 1e-15, "gtol": 1e-12},
-    )
-    lam_qp = np.maximum(res.x, 0.0)
-    lb = -float(neg_dual(lam_qp)[0])
-    if not np.isfinite(lb) or lb > 1e12:
-        lb = float("inf")
-    starts = [np.clip(-Hinv(c + A.T @ lam_qp), -config.u_max, config.u_max),
+    qp = _CollisionFreeQP(prob, d, r + margin, config.u_max, box=True)
+    Sp, Gm, yKf, A, b = qp.Sp, qp.Gm, qp.yKf, qp.A, qp.b
+    lam_qp, lb = qp.solve()
+    starts = [np.clip(qp.primal(lam_qp), -config.u_max, config.u_max),
               *[np.clip(np.asarray(s0, dtype=float), -config.u_max, config.u_max)
                 for s0 in starts]]
     if mode_ == "terminal" and np.isfinite(lb):
@@ -1491,20 +1537,20 @@ def _constrained_best_response(
             val = br.cost + dt * float(prob.a @ prob.a - a2 @ a2) - float(lam @ b)
             return -val, -(A @ u - b)
 
-        best = [lb, lam_qp]
+        best_val, best_lam = [lb], [lam_qp]
 
         def tracked(lam: F64) -> tuple[float, F64]:
             v, gr = neg_lagr(np.maximum(lam, 0.0))
-            if -v > best[0]:
-                best[0], best[1] = -v, np.maximum(lam, 0.0)
+            if -v > best_val[0]:
+                best_val[0], best_lam[0] = -v, np.maximum(lam, 0.0)
             return v, gr
 
         scipy.optimize.minimize(
             tracked, lam_qp, jac=True, method="L-BFGS-B", bounds=[(0.0, None)] * A.shape[0],
             options={"maxiter": 300, "ftol": 1e-14, "gtol": 1e-12},
         )
-        lb = float(best[0])
-        w = A.T @ best[1]
+        lb = float(best_val[0])
+        w = A.T @ best_lam[0]
         a2 = prob.a - w / (2.0 * dt)
         br = terminal_best_response(W, yKf - Gm.T @ a2, om, prob.mu, prob.eps, prob.shift)
         starts.append(np.clip(a2 + Gm @ br.lam / dt, -config.u_max, config.u_max))

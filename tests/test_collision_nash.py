@@ -148,13 +148,31 @@ def test_random_scenarios_equilibrium(mode: str, seed: int) -> None:
     _check_equilibrium(cfg, sol)
 
 
-@pytest.mark.parametrize("name,mode", [("heterogeneous_lags", "running"),
-                                       ("leader_braking", "terminal"),
-                                       ("closing_in", "running")])
-def test_heterogeneous_and_leader_profiles(name: str, mode: str) -> None:
-    cfg = SCENARIOS[name](collision_avoidance=mode)
+@pytest.mark.parametrize("name,mode,effort", [("heterogeneous_lags", "running", "absolute"),
+                                              ("leader_braking", "terminal", "absolute"),
+                                              ("closing_in", "running", "absolute")])
+def test_heterogeneous_and_leader_profiles(name: str, mode: str, effort: str) -> None:
+    cfg = SCENARIOS[name](collision_avoidance=mode, effort=effort)
     sol = solve_collision_nash(cfg)
     _check_equilibrium(cfg, sol)
+
+
+def test_running_global_search_finds_the_collision_free_basin() -> None:
+    """closing_in, running form, relative effort: vehicle 4 has two local minima, one
+    passing through its predecessor (J = 2.8245) and a collision-free one (J = 2.7347).
+    The collision-free start of the global search finds the lower one, and the
+    constrained best response (SLSQP, an independent optimiser) finds nothing lower."""
+    cfg = SCENARIOS["closing_in"](collision_avoidance="running", effort="relative")
+    sol = solve_collision_nash(cfg)
+    rep = sol.reports[3]
+    assert rep.n_stationary == 2
+    assert rep.candidate_costs[0] == pytest.approx(2.7347, abs=1e-4)
+    assert rep.candidate_costs[1] == pytest.approx(2.8245, abs=1e-4)
+    assert sol.pi[3] == pytest.approx(rep.candidate_costs[0], rel=1e-12)
+    assert sol.min_gap[3] > cfg.safe_distance[3]
+    cbr = cn._constrained_best_response(cfg, 4, sol.trajectory, _full(sol))
+    assert cbr.cost >= sol.pi[3] - 1e-9
+    _check_equilibrium(cfg, sol, n_random=0)
 
 
 def test_terminal_form_two_solvers_agree() -> None:
