@@ -713,6 +713,8 @@ def add_evaluate_arguments(p: Any) -> Any:
     p.add_argument("--no-nashconv", action="store_true", help="skip NashConv")
     p.add_argument("--plots", action="store_true",
                    help="also write paper-style PNGs (Fig. 2/3 per policy, Fig. 4 per scenario)")
+    p.add_argument("--plot-policies", nargs="+", default=None, metavar="POLICY",
+                   help="with --plots: only these policies' rollouts (default: all)")
     p.add_argument("--out", default="out/evaluation", help="output folder")
     p.add_argument("--stem", default="evaluation", help="file name stem of the tables")
     return p
@@ -749,7 +751,10 @@ def run_evaluate(args: Any) -> int:
     paths = write_tables(table, args.out, stem=args.stem)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     if rolls is not None:
-        figs = write_plots(_first_only(rolls), Path(args.out) / "plots", table)
+        chosen = _first_only(rolls)
+        if args.plot_policies:
+            chosen = {k: v for k, v in chosen.items() if k[0] in args.plot_policies}
+        figs = write_plots(chosen, Path(args.out) / "plots", table)
         print(f"wrote {len(figs)} figures to {Path(args.out) / 'plots'}")
     print(f"evaluation took {time.perf_counter() - t0:.1f} s")
     return 0

@@ -239,3 +239,36 @@ def test_importing_the_package_does_not_import_torch() -> None:
             "bad = [m for m in ('torch', 'stable_baselines3') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("baseline", ["paper_nash", "linear"])
+def test_batched_best_response_env_matches_the_gymnasium_one(baseline: str) -> None:
+    from platoon_env.rl.br_vec import BestResponseVecEnv, baseline_pool
+
+    cfg = make_config("paper_random")
+    seeds = [41, 42, 43]
+    # the pool: an open-loop plan's input table (paper_nash) or a rollout (linear)
+    x0, u = baseline_pool(cfg, baseline, seeds)
+    for j, s in enumerate(seeds):
+        r = rollout(cfg, make_baseline(baseline, cfg), seed=s)
+        np.testing.assert_array_equal(r.x[0], x0[j])
+        np.testing.assert_allclose(r.u, u[j], atol=1e-6)  # float32 action dicts
+    vec = BestResponseVecEnv(cfg, 3, baseline, num_envs=3, pool_seeds=seeds)
+    vec.seed(0)
+    obs = vec.reset()
+    entries = vec._entry.copy()
+    gym_env = BestResponseEnv(cfg, vehicle=3, baseline=baseline)
+    gym_obs = [gym_env.reset(seed=seeds[e])[0] for e in entries[:1]]
+    np.testing.assert_allclose(obs[0], gym_obs[0], rtol=1e-6)
+    rng = np.random.default_rng(3)
+    acts = rng.uniform(-0.3, 0.3, (cfg.n_steps, 3, 1))
+    ret_vec = np.zeros(3)
+    ret_gym = 0.0
+    for k in range(cfg.n_steps):
+        obs, rew, dones, infos = vec.step(acts[k])
+        ret_vec += rew
+        _, r_gym, term, trunc, info = gym_env.step(acts[k, 0])
+        ret_gym += r_gym
+    assert dones.all() and (term or trunc)
+    assert infos[0]["pi"] == pytest.approx(info["pi"], rel=1e-5)
+    assert ret_vec[0] == pytest.approx(ret_gym, rel=1e-5, abs=1e-6)

@@ -201,6 +201,12 @@ class BRConfig:
     })
     eval_seeds: Sequence[int] = tuple(range(10_000, 10_100))
     torch_threads: int = 1
+    #: initial states of the batched training env (:mod:`platoon_env.rl.br_vec`), seeds
+    #: 100000 + 10000 seed + j; 0: train on :class:`BestResponseEnv` copies instead
+    pool_size: int = 2048
+
+    def pool_seeds(self) -> list[int]:
+        return [100_000 + 10_000 * self.seed + j for j in range(self.pool_size)]
 
     def scenario_config(self) -> PlatoonConfig:
         return make_config(self.scenario, **self.scenario_overrides)
@@ -270,7 +276,19 @@ def train_best_response(
         return BestResponseEnv(cfg, vehicle=bc.vehicle, baseline=bc.baseline,
                                action_bound=bc.action_bound, shaping=bc.shaping)
 
-    venv = VecNormalize(VecMonitor(DummyVecEnv([factory] * bc.n_envs), info_keywords=("pi",)),
+    base: Any
+    if bc.pool_size > 0:
+        from platoon_env.rl.br_vec import BestResponseVecEnv
+
+        t0 = time.perf_counter()
+        base = BestResponseVecEnv(cfg, bc.vehicle, bc.baseline, bc.n_envs, bc.pool_seeds(),
+                                  action_bound=bc.action_bound,
+                                  shaping="lq" if bc.shaping == "lq" else "none")
+        pool_seconds = time.perf_counter() - t0
+    else:
+        base = DummyVecEnv([factory] * bc.n_envs)
+        pool_seconds = 0.0
+    venv = VecNormalize(VecMonitor(base, info_keywords=("pi",)),
                         gamma=float(bc.hyperparams.get("gamma", 1.0)))
     hp = dict(bc.hyperparams)
     lr = float(hp.pop("learning_rate", 5e-4))
@@ -285,7 +303,8 @@ def train_best_response(
     learner = SB3Policy(model, env0.action_bound, ObsNormalizer.from_vec_normalize(venv),
                         config=cfg, name=f"ppo_br_vehicle_{bc.vehicle}")
     res = evaluate_best_response(cfg, bc.baseline, learner, bc.vehicle, bc.eval_seeds)
-    res.update({"train_seconds": seconds, "timesteps": bc.total_timesteps,
+    res.update({"train_seconds": seconds, "pool_seconds": pool_seconds,
+                "timesteps": bc.total_timesteps,
                 "steps_per_second": bc.total_timesteps / seconds, "config": bc.to_dict()})
     if out_dir is not None:
         out = Path(out_dir)

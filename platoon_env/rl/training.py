@@ -60,8 +60,11 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         "n_steps": 100,  # one full episode (K = 100) per sub-env per rollout
         "batch_size": 3200,
         "n_epochs": 10,
-        "gamma": 1.0,  # the return is -J_i exactly: no discounting
-        "gae_lambda": 1.0,  # Monte Carlo advantages: the critic is biased early on
+        # The undiscounted return is -J_i. With the LQ potential the shaped rewards are
+        # nearly myopic, and gamma = lambda = 0.95 trades a small bias for a much
+        # smaller variance (docs/rl.md: gamma = lambda = 1 converges about 3x slower).
+        "gamma": 0.95,
+        "gae_lambda": 0.95,
         "learning_rate": 3e-4,
         "clip_range": 0.2,
         "ent_coef": 0.0,
@@ -130,10 +133,10 @@ class TrainConfig:
     algo: str = "ppo"
     scenario: str = "paper_random"
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
-    total_timesteps: int = 20_000_000
+    total_timesteps: int = 16_000_000
     seed: int = 0
     n_platoons: int | None = None
-    action_bound: float = 5.0
+    action_bound: float = 2.5
     reward: str = "lq_shaped"
     normalize_obs: bool = True
     normalize_reward: bool = True
@@ -142,7 +145,7 @@ class TrainConfig:
     lr_schedule: str = "linear"
     eval_seeds: Sequence[int] = DEFAULT_EVAL_SEEDS
     eval_freq: int = 1_000_000
-    checkpoint_freq: int = 5_000_000
+    checkpoint_freq: int = 4_000_000
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
