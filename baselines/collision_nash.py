@@ -1457,24 +1457,26 @@ class _CollisionFreeQP:
     def Hinv(self, v: F64) -> F64:
         return np.asarray((v - self.Gm @ (self.M @ (self.Gm.T @ v))) / (2.0 * self.dt))
 
+    # matrix-vector products by einsum: numpy's own loop, not a multithreaded BLAS gemv,
+    # which on a busy machine can be ~100x slower for these sizes
     def primal(self, lam: F64) -> F64:
         """argmin_u of the Lagrangian at lam."""
-        return -self.Hinv(self.c + self.A.T @ lam)
+        return -self.Hinv(self.c + np.einsum("mk,m->k", self.A, lam))
 
     def neg_dual(self, lam: F64) -> tuple[float, F64]:
-        w = self.c + self.A.T @ lam
+        w = self.c + np.einsum("mk,m->k", self.A, lam)
         Hw = self.Hinv(w)
         val = self.const - 0.5 * float(w @ Hw) - float(lam @ self.b)
-        return -val, -(self.A @ (-Hw) - self.b)
+        return -val, np.einsum("mk,k->m", self.A, Hw) + self.b
 
-    def solve(self) -> tuple[F64, float]:
+    def solve(self, maxiter: int = 20000, gtol: float = 1e-12) -> tuple[F64, float]:
         """(lambda >= 0, dual value): a rigorous lower bound on min J_q over the set
-        (+inf when the dual is unbounded, i.e. the set is empty)."""
+        (+inf when the dual is unbounded, i.e. the set is empty), for any maxiter."""
         m = self.A.shape[0]
         res = scipy.optimize.minimize(
             self.neg_dual, np.zeros(m), jac=True, method="L-BFGS-B",
             bounds=[(0.0, None)] * m,
-            options={"maxiter": 20000, "maxfun": 40000, "ftol": 1e-15, "gtol": 1e-12},
+            options={"maxiter": maxiter, "maxfun": 2 * maxiter, "ftol": 1e-15, "gtol": gtol},
         )
         lam = np.maximum(res.x, 0.0)
         lb = -float(self.neg_dual(lam)[0])
@@ -1492,7 +1494,7 @@ def _collision_free_start(
     qp = _CollisionFreeQP(prob, float(config.spacing[i - 1]),  # type: ignore[index]
                           float(config.safe_distance[i - 1]), config.u_max,  # type: ignore[index]
                           box=False)
-    lam, lb = qp.solve()
+    lam, lb = qp.solve(maxiter=200, gtol=1e-7)  # a start: the basin matters, not digits
     return qp.primal(lam) if np.isfinite(lb) else np.asarray(u_full[:, i], dtype=float)
 
 

@@ -10,23 +10,29 @@ paper example itself). For each (N, dt, PI form, effort) it prints the best wall
 warm-up call that fills the per-config cache of the ZOH matrices), the best CPU
 time of this process (``time.process_time``, less sensitive to a busy machine), the
 outer iterations, the largest first-order residual, and, for the running form, the
-times without the multi-start global search. Run with OMP_NUM_THREADS=1 for
-single-threaded numbers.
+times without the multi-start global search. BLAS is single-threaded unless
+OPENBLAS_NUM_THREADS is set.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
-import platform
-import time
-from collections.abc import Callable, Sequence
-from functools import partial
 
-import numpy as np
+# Single-threaded BLAS unless the caller says otherwise: with OpenBLAS's threads on a
+# busy machine, scipy's L-BFGS-B/SLSQP on these small problems run ~50x slower (the
+# variable must be set before numpy is imported).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from baselines.collision_nash import CollisionNashSolution, solve_collision_nash
-from platoon_env.scenarios import long_platoon
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from functools import partial  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from baselines.collision_nash import CollisionNashSolution, solve_collision_nash  # noqa: E402
+from platoon_env.scenarios import long_platoon  # noqa: E402
 
 
 def _best(fn: Callable[[], CollisionNashSolution], repeats: int) -> tuple[
@@ -52,6 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     print(f"# collision Nash solver run time (T = 10 s); python {platform.python_version()}, "
           f"numpy {np.__version__}, {platform.processor() or platform.machine()}, "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
     print("| N | dt | K | PI form | effort | wall [s] | CPU [s] | outer iterations | "
           "max residual [m/s^2] | wall / CPU without global search [s] |")

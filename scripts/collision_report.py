@@ -19,25 +19,32 @@ library calls together.
 
 from __future__ import annotations
 
-import argparse
-import time
-from collections.abc import Callable, Sequence
-from typing import Any
+import os
 
-import numpy as np
+# Single-threaded BLAS unless the caller says otherwise: with OpenBLAS's threads on a
+# busy machine, scipy's L-BFGS-B/SLSQP on these small problems run ~50x slower (the
+# variable must be set before numpy is imported).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from baselines import make_baseline
-from baselines import nash_conv as baselines_nash_conv
-from baselines.collision_nash import (
+import argparse  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from baselines import make_baseline  # noqa: E402
+from baselines import nash_conv as baselines_nash_conv  # noqa: E402
+from baselines.collision_nash import (  # noqa: E402
     CollisionNash,
     collision_free_bound,
     first_order_residual,
     independent_nash_conv,
     solve_collision_nash,
 )
-from baselines.nashconv import rollout
-from platoon_env import PlatoonConfig
-from platoon_env.scenarios import SCENARIOS
+from baselines.nashconv import rollout  # noqa: E402
+from platoon_env import PlatoonConfig  # noqa: E402
+from platoon_env.scenarios import SCENARIOS  # noqa: E402
 
 
 def _controllers(cfg: PlatoonConfig, form: str) -> list[tuple[str, Callable[[], Any]]]:
@@ -127,7 +134,7 @@ def _table(rows: list[dict[str, Any]], n_seeds: int) -> str:
         solver = ("" if not np.isfinite(r["solver_residual"])
                   else f" (solver {r['solver_residual']:.1e})")
         if np.isfinite(r["constrained_gain"]):
-            solver += f"; constrained-game NashConv <= {r['constrained_gain']:.1e}"
+            solver += f"; constrained-game gain bound {r['constrained_gain']:.1e}"
         lines.append(
             f"| {r['label']} | {coll} | {_fmt(r['min_gap'], 2)} | {_fmt(r['pi'])} | "
             f"{r['nc_baselines']:.3g} ({r['nc_baselines_rel']:.1e}) | "
@@ -193,7 +200,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = base.replace(collision_avoidance=form)
             rows = [_evaluate(cfg, label, make, seeds, args.n_random)
                     for label, make in _controllers(cfg, form)]
-            labels.setdefault(form, [r["label"] for r in rows][:6])
+            labels.setdefault(form, [r["label"].split(" RH/")[0] + (" RH" if " RH/" in r["label"]
+                                     else "") for r in rows][:6])
             summary[(name, form)] = [_collided(r, len(seeds)) for r in rows][:6]
             print(f"### PI with the {form} collision term (effort {cfg.effort})\n")
             print(_table(rows, len(seeds)) + "\n")
