@@ -23,8 +23,8 @@ constant of the initial state alone, reported as ``shaping_offset`` = -Phi_0.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,6 +66,7 @@ class Model:
     free_coeffs: F64  # (K+1, 3, N+1): e^{(T-t_k)A} entries (0,2), (1,2), (2,2)
     obs_static: F64  # (N, 3): omega, mu, tau per follower
     n_steps: int  # K = T / dt
+    cache: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
 def make_model(config: PlatoonConfig) -> Model:
@@ -207,7 +208,7 @@ def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
     u = np.empty((B, state.x.shape[1]))
     u[:, 0] = model.leader_u[np.minimum(state.k, model.n_steps - 1)]
     u[:, 1:] = u_followers
-    x_new = propagate(state.x, u, model.coeffs)
+    x_new = _propagate(model, state.x, u)
     k_new = state.k + 1
 
     at_end = k_new >= model.n_steps  # (B,)
@@ -273,19 +274,79 @@ def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
     return StepResult(new_state, reward, terminated, truncated, u)
 
 
+def _propagate(model: Model, x: F64, u: F64) -> F64:
+    """:func:`platoon_env.dynamics.propagate` on the flat (B (N+1), 3) view of the batch
+    with the coefficients tiled per batch size (cached): the same arithmetic, with long
+    inner loops instead of loops of length N+1."""
+    B, n1 = x.shape[0], x.shape[1]
+    key = ("coeffs", B)
+    c = model.cache.get(key)
+    if c is None:
+        co = model.coeffs
+        c = StepCoefficients(co.dt, *(np.tile(a, B) for a in co[1:]))
+        model.cache[key] = c
+    return propagate(x.reshape(B * n1, 3), u.reshape(B * n1), c).reshape(B, n1, 3)
+
+
+def _tiled(model: Model, B: int) -> dict[str, F64]:
+    """Per-vehicle constants tiled over a flat (B (N+1),) axis, cached per batch size;
+    the leader's slot (index N of each platoon) holds 0."""
+    cache = model.cache
+    key = ("tiles", B)
+    if key not in cache:
+        def pad(v: F64) -> F64:
+            return np.concatenate([v, [0.0]])
+
+        cache[key] = {
+            "spacing": np.tile(pad(model.spacing), B),
+            "safe": np.tile(pad(model.safe), B),
+            "static": np.tile(np.vstack([model.obs_static, np.zeros((1, 3))]).T, (1, B)),
+        }
+    out: dict[str, F64] = cache[key]
+    return out
+
+
 def observe(model: Model, state: SimState) -> NDArray[np.float32]:
-    """Per-follower observations (B, N, OBS_DIM) float32; fields in :data:`OBS_FIELDS`."""
+    """Per-follower observations (B, N, OBS_DIM) float32; fields in :data:`OBS_FIELDS`.
+
+    Computed field by field on flat (B (N+1),) float64 arrays, where slot j of a platoon
+    is follower j+1 (x_j - x_{j+1}) and slot N is scratch, then cast and transposed in
+    one pass: with (B, N+1, 3) states, per-field writes into the (B, N, 12) float32
+    layout would be strided with inner loops of length N. Returns a view.
+    """
     x = state.x
-    B, n = x.shape[0], x.shape[1] - 1
-    obs = np.empty((B, n, OBS_DIM), dtype=np.float32)
-    dx = x[..., :-1, :] - x[..., 1:, :]  # (B, N, 3) raw differences x_{i-1} - x_i
-    obs[..., 0] = dx[..., 0] - model.spacing
-    obs[..., 1:3] = dx[..., 1:3]
-    obs[..., 3:6] = _free_errors(model, x, state.k, dx)
-    obs[..., 6] = dx[..., 0] - model.safe
-    obs[..., 7] = (1.0 - state.k / model.n_steps)[:, None]
-    obs[..., 8] = state.u_prev[:, :-1]
-    obs[..., 9:12] = model.obs_static
+    B, n1 = x.shape[0], x.shape[1]
+    M = B * n1
+    K = model.n_steps
+    tiles = _tiled(model, B)
+    xf = x.reshape(M, 3)
+    F = np.empty((OBS_DIM, M))  # (fields, B (N+1))
+    d = np.empty((3, M))  # x_j - x_{j+1} per component
+    d[:, -1] = 0.0
+    np.subtract(xf[:-1].T, xf[1:].T, out=d[:, :-1])
+    k = state.k
+    a = x[..., 2]  # (B, N+1)
+    if k.shape[0] == 1 or bool((k == k[0]).all()):
+        k0 = min(int(k[0]), K)
+        ca = (model.free_coeffs[k0][:, None, :] * a[None]).reshape(3, M)
+        s: F64 | float = model.config.horizon - model.config.dt * k0 if k0 < K else 0.0
+    else:
+        kk = np.minimum(k, K)
+        ca = (model.free_coeffs[kk] * a[:, None, :]).transpose(1, 0, 2).reshape(3, M)
+        s = np.repeat(np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk), n1)
+    dca = np.empty((3, M))
+    dca[:, -1] = 0.0
+    np.subtract(ca[:, :-1], ca[:, 1:], out=dca[:, :-1])
+    F[0] = d[0] - tiles["spacing"]
+    F[1:3] = d[1:3]
+    F[3] = F[0] + s * d[1] + dca[0]
+    F[4] = d[1] + dca[1]
+    F[5] = dca[2]
+    F[6] = d[0] - tiles["safe"]
+    F[7] = np.repeat(1.0 - k / K, n1)
+    F[8] = state.u_prev.reshape(M)
+    F[9:12] = tiles["static"]
+    obs: NDArray[np.float32] = F.T.astype(np.float32).reshape(B, n1, OBS_DIM)[:, :-1, :]
     return obs
 
 
