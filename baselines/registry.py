@@ -14,6 +14,9 @@ closed-loop variant, re-solved from the current state every step (override with
 ``nash_discrete[_E]``           exact Nash of the env's discretised game
 ``nash_discrete_terminal_ca[_E]``  same with the terminal collision term (numerical 3-D)
 ``nash_continuous_terminal_ca[_E]``  continuous-time counterpart
+``collision_nash_terminal[_E]``  numerical equilibrium of the terminal-CA game
+                                (``baselines.collision_nash``; = nash_discrete_terminal_ca)
+``collision_nash_running[_E]``  numerical equilibrium of the running-CA game
 ==============================  =======================================================
 
 ``_E`` is ``_absolute`` or ``_relative``; without it the effort is ``config.effort``.
@@ -58,7 +61,32 @@ def _registry() -> dict[str, Factory]:
             reg[f"nash_{tm}{ca_name}"] = _nash(tm, None, ca)
             for eff in ("absolute", "relative"):
                 reg[f"nash_{tm}{ca_name}_{eff}"] = _nash(tm, eff, ca)
+    # the safe (hard-constrained) variants are CollisionNash(..., safe=True): not listed,
+    # their SLSQP solves are too slow for a default evaluation sweep
+    for mode in ("terminal", "running"):
+        name = f"collision_nash_{mode}"
+        reg[name] = _collision(mode, None, False)
+        for eff in ("absolute", "relative"):
+            reg[f"{name}_{eff}"] = _collision(mode, eff, False)
     return reg
+
+
+def _collision(mode: str, effort: str | None, safe: bool) -> Factory:
+    """The numerical equilibrium of the collision-avoidance game
+    (:class:`baselines.collision_nash.CollisionNash`), imported on first use."""
+
+    def make(config: PlatoonConfig, **kw: Any) -> BaselinePolicy:
+        from baselines.collision_nash import CollisionNash
+
+        eff = kw.pop("effort", None)
+        if effort is not None and eff is not None and eff != effort:
+            raise ValueError(f"this name fixes effort={effort!r}; got effort={eff!r}")
+        policy: BaselinePolicy = CollisionNash(
+            config, mode=mode, effort=effort if effort is not None else eff, safe=safe, **kw
+        )
+        return policy
+
+    return make
 
 
 BASELINES: dict[str, Factory] = _registry()

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,8 +46,8 @@ class ReproduceResult:
     wall_time: float = 0.0
 
 
-#: The controllers of the comparison tables (registry names; the numerical
-#: running-CA equilibrium and the shipped RL agent are added when available). Aliases
+#: The controllers of the comparison tables (registry names; the shipped RL agent is
+#: added when available). Aliases
 #: (e.g. ``nash_discrete`` = ``nash_discrete_absolute`` under eq. cost) are left out.
 MAIN_POLICIES = (
     "zero",
@@ -61,7 +61,13 @@ MAIN_POLICIES = (
     "nash_discrete_relative",
     "nash_discrete_terminal_ca_absolute",
     "nash_discrete_absolute_cl",
+    "collision_nash_running",
 )
+
+#: The numerical equilibria of the collision-avoidance game drawn in Fig. 3 / Fig. 4
+#: (``collision_nash_terminal`` is the same equilibrium as
+#: ``nash_discrete_terminal_ca_absolute``, by an independent solver: compared below).
+CA_POLICIES = ("collision_nash_terminal", "collision_nash_running")
 
 
 def _log(msg: str, quiet: bool) -> None:
@@ -90,25 +96,6 @@ def _traj_collisions(x: F64, t: F64, safe: Any) -> dict[int, float]:
 
 def _fmt_coll(c: dict[int, float]) -> str:
     return ", ".join(f"vehicle {i} at t = {t:.2f} s" for i, t in c.items()) or "none"
-
-
-def _ca_policies() -> list[tuple[str, Callable[[PlatoonConfig], Any]]]:
-    """The numerical collision-avoidance equilibria (baselines.collision_nash), if present."""
-    try:
-        from baselines.collision_nash import CollisionNash
-    except ImportError:
-        return []
-
-    def make(mode: str, **kw: Any) -> Callable[[PlatoonConfig], Any]:
-        def factory(config: PlatoonConfig) -> Any:
-            return CollisionNash(config, mode=mode, **kw)
-
-        return factory
-
-    return [
-        ("collision_nash_terminal", make("terminal")),
-        ("collision_nash_running", make("running")),
-    ]
 
 
 def reproduce(
@@ -236,10 +223,8 @@ def reproduce(
         title="Fig. 3 as the paper draws it: the published eq. (Nash-traj-est-t) alone "
               "(inputs not shown: no controller produces this curve)"))
     ca_rolls: dict[str, ev.Rollout] = {"paper_estimated_nash_tv": r_tv}
-    ca_pols = _ca_policies()
-    for label, factory in ca_pols:
-        pol = factory(cfg_ca)
-        ca_rolls[label] = ev.rollout(cfg_ca, pol, name=label)
+    for label in CA_POLICIES:
+        ca_rolls[label] = ev.rollout(cfg_ca, make_baseline(label, cfg_ca), name=label)
     if "collision_nash_running" in ca_rolls:
         figs.append(ev.plot_rollout(
             ca_rolls["collision_nash_running"], out / "fig3_collision_nash_running.png",
@@ -302,7 +287,6 @@ def reproduce(
     _log("[4/5] comparison of every controller (paper example, with CA, random starts)",
          quiet)
     policies: list[Any] = list(MAIN_POLICIES)
-    policies += [p for p in ca_pols if p[0] != "collision_nash_terminal"]
     if include_rl and ev.SHIPPED_POLICY in ev.default_policies(include_rl=True):
         policies.append(ev.SHIPPED_POLICY)
     tables: dict[str, ev.EvaluationTable] = {}

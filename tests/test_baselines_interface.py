@@ -22,12 +22,22 @@ from tests.test_baselines_helpers import plain_loop, random_config
 #: published (docs/baselines.md): eq. (Nash-est-t) starts at |u_4(0)| = 689 m/s^2 (its
 #: re-solve: 8.8e4), and the closed-loop re-solve of eq. (terminal-state-est) meets a
 #: near-singular estimate (92 m/s^2). The default bound clips none of them.
-EXCEED_PHYSICAL = {"paper_estimated_nash_tv", "paper_estimated_nash_tv_cl", "paper_estimated_nash_cl"}
+EXCEED_PHYSICAL = {
+    "paper_estimated_nash_tv", "paper_estimated_nash_tv_cl", "paper_estimated_nash_cl",
+}
 
 
 def _kwargs(name: str) -> dict[str, Any]:
     # numerical re-solves every step are slow; every 25 steps is the same code path
-    return {"resolve_every": 25} if "terminal_ca" in name and name.endswith("_cl") else {}
+    numerical = "terminal_ca" in name or name.startswith("collision_nash")
+    return {"resolve_every": 25} if numerical and name.endswith("_cl") else {}
+
+
+#: At dt = 0.01 the receding-horizon numerical CA equilibria re-solve a K = 1000 game 40
+#: times (minutes); their open-loop plans are the same inputs (time consistency, tested
+#: in tests/test_collision_nash.py), so the bound check uses those.
+FINE_GRID_NAMES = [n for n in available_baselines()
+                   if not (n.startswith("collision_nash") and n.endswith("_cl"))]
 
 
 @pytest.mark.parametrize("name", available_baselines())
@@ -51,7 +61,7 @@ def test_every_baseline_in_a_plain_loop(name: str) -> None:
     assert pol.name.endswith("_cl") == name.endswith("_cl")
 
 
-@pytest.mark.parametrize("name", available_baselines())
+@pytest.mark.parametrize("name", FINE_GRID_NAMES)
 def test_default_u_max_on_the_paper_example(name: str) -> None:
     cfg = paper_example()  # dt = 0.01, u_max = DEFAULT_U_MAX
     pol = make_baseline(name, cfg, precise=True, **_kwargs(name))

@@ -207,13 +207,21 @@ def test_paper_controllers_on_random_homogeneous_platoons(seed: int) -> None:
     """Random equal-lag scenarios: the corrected trajectories match the env (dt = 0.05,
     O(dt^2)), the published ones agree with them at t = 0 and T only."""
     cfg = random_config(seed, heterogeneous=False, leader=False, dt=0.05)
+    fine = random_config(seed, heterogeneous=False, leader=False, dt=0.025)
     for cls in CLOSED_FORM:
         pol = cls(cfg, precise=True)
         out = plain_loop(cfg, pol)
         y = game.errors(out["x"], cfg.spacing)
         scale = max(1.0, float(np.abs(y).max()))
-        assert np.abs(pol.corrected_error_trajectory() - y).max() < 2e-3 * scale
-        assert np.abs(pol.predicted_trajectory() - out["x"]).max() < 2e-3 * scale
+        err = np.abs(pol.corrected_error_trajectory() - y).max()
+        assert err < 5e-3 * scale
+        assert np.abs(pol.predicted_trajectory() - out["x"]).max() < 5e-3 * scale
+        # and the discrepancy is the O(dt^2) of the step averages: halving dt divides it
+        # by ~4 (a wrong formula would not converge)
+        pol_f = cls(fine, precise=True)
+        y_f = game.errors(plain_loop(fine, pol_f)["x"], fine.spacing)
+        err_f = np.abs(pol_f.corrected_error_trajectory() - y_f).max()
+        assert err_f < err / 3 or err < 1e-9 * scale
         pub = pol.published_error_trajectory()
         np.testing.assert_allclose(pub[[0, -1]], pol.corrected_error_trajectory()[[0, -1]],
                                    atol=1e-9 * scale)
