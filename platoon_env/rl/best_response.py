@@ -190,11 +190,12 @@ class BRConfig:
     total_timesteps: int = 1_000_000
     seed: int = 0
     n_envs: int = 32
-    action_bound: float = 5.0
+    action_bound: float = 3.0
     shaping: str = "lq"
+    #: the shipped agent's PPO settings (platoon_env.rl.training.DEFAULT_HYPERPARAMS)
     hyperparams: dict[str, Any] = field(default_factory=lambda: {
-        "n_steps": 100, "batch_size": 3200, "n_epochs": 10, "gamma": 1.0, "gae_lambda": 1.0,
-        "learning_rate": 5e-4, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
+        "n_steps": 100, "batch_size": 3200, "n_epochs": 10, "gamma": 0.9, "gae_lambda": 0.9,
+        "learning_rate": 3e-4, "clip_range": 0.2, "ent_coef": 0.0, "max_grad_norm": 0.5,
     })
     policy_kwargs: dict[str, Any] = field(default_factory=lambda: {
         "net_arch": [64, 64], "log_std_init": -1.0, "activation_fn": "tanh",

@@ -40,14 +40,14 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "--set effort='\"relative\"'")
     p.add_argument("--steps", dest="total_timesteps", type=int, default=None,
                    help="total SB3 timesteps, one per follower and env step "
-                        "(default: 16000000)")
+                        "(default: 8000000)")
     p.add_argument("--seed", type=int, default=None, help="run seed (default: 0)")
     p.add_argument("--platoons", dest="n_platoons", type=int, default=None,
                    help="platoons in the vector env; sub-envs = platoons x followers "
                         "(default: 32 for PPO, 8 for SAC/TD3)")
     p.add_argument("--action-bound", type=float, default=None,
                    help="the agent's actuator bound [m/s^2]: u = bound * a, a in [-1, 1] "
-                        "(default: 2.5)")
+                        "(default: 3)")
     p.add_argument("--reward", choices=("lq_shaped", "shaped", "terminal"), default=None,
                    help="training reward: terminal-mode rewards plus the LQ cost-to-go "
                         "potential (lq_shaped, default), the env's shaped mode, or terminal")
@@ -66,7 +66,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="held-out evaluation seeds, 'A:B' (range) or 'a,b,c' "
                         "(default: 20000:20020)")
     p.add_argument("--checkpoint-freq", type=int, default=None,
-                   help="timesteps between checkpoints (default: 4000000; 0: none)")
+                   help="timesteps between checkpoints (default: 2000000; 0: none)")
     p.add_argument("--threads", dest="torch_threads", type=int, default=None,
                    help="torch threads (default: 1)")
     p.add_argument("--config", type=Path, default=None,

@@ -60,11 +60,10 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         "n_steps": 100,  # one full episode (K = 100) per sub-env per rollout
         "batch_size": 3200,
         "n_epochs": 10,
-        # The undiscounted return is -J_i. With the LQ potential the shaped rewards are
-        # nearly myopic, and gamma = lambda = 0.95 trades a small bias for a much
-        # smaller variance (docs/rl.md: gamma = lambda = 1 converges about 3x slower).
-        "gamma": 0.95,
-        "gae_lambda": 0.95,
+        # The undiscounted return is -J_i; with the LQ potential, gamma = lambda = 0.9
+        # trades a small bias for a much smaller variance (docs/rl.md, "What we tried").
+        "gamma": 0.9,
+        "gae_lambda": 0.9,
         "learning_rate": 3e-4,
         "clip_range": 0.2,
         "ent_coef": 0.0,
@@ -133,10 +132,10 @@ class TrainConfig:
     algo: str = "ppo"
     scenario: str = "paper_random"
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
-    total_timesteps: int = 16_000_000
+    total_timesteps: int = 8_000_000
     seed: int = 0
     n_platoons: int | None = None
-    action_bound: float = 2.5
+    action_bound: float = 3.0
     reward: str = "lq_shaped"
     normalize_obs: bool = True
     normalize_reward: bool = True
@@ -145,7 +144,7 @@ class TrainConfig:
     lr_schedule: str = "linear"
     eval_seeds: Sequence[int] = DEFAULT_EVAL_SEEDS
     eval_freq: int = 1_000_000
-    checkpoint_freq: int = 4_000_000
+    checkpoint_freq: int = 2_000_000
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
