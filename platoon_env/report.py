@@ -269,11 +269,38 @@ def reproduce(
     for label in [k for k in ca_rolls if k.startswith("collision_nash")]:
         r = ca_rolls[label]
         claims.append(Claim(
-            "Collision avoidance is achievable by a Nash equilibrium of the CA game.",
-            "Sec. IV (our check)",
-            f"{label}: collisions {_fmt_coll(_first_collision(r))}, min gap "
+            f"(our check) The exact (numerical) equilibrium of the CA game, {label}, is "
+            "collision-free on the paper example.", "Sec. IV",
+            f"collisions {_fmt_coll(_first_collision(r))}, min gap "
             f"{r.min_gap.min():.3f} m, sum J = {r.pi.sum():.4g}",
             "confirmed" if not r.collided.any() else "not confirmed"))
+    # ... but not in general: the closing-in scenario of the scenario library
+    try:
+        from platoon_env.config import make_config
+
+        ci = make_config("closing_in")
+    except ValueError:
+        ci = None
+    if ci is not None:
+        parts = []
+        collided_any = False
+        for label, mode in (("nash_discrete", "off"), ("collision_nash_terminal", "terminal"),
+                            ("collision_nash_running", "running")):
+            c = ci.replace(collision_avoidance=mode)
+            r = ev.rollout(c, make_baseline(label, c), name=label)
+            collided_any |= bool(r.collided.any() and mode != "off")
+            parts.append(f"{label}: {_fmt_coll(_first_collision(r))}")
+            numbers.setdefault("closing_in", {})[label] = {
+                "collided": r.collided.tolist(), "min_gap": r.min_gap.tolist(),
+                "pi": r.pi.tolist()}
+        claims.append(Claim(
+            "(our check) The CA term of eq. (cost-col) makes the equilibrium avoid "
+            "collisions.", "Sec. IV; scenario closing_in",
+            "; ".join(parts) + ". The term is a bump of height 1/epsilon around gap = r, "
+            "symmetric in the gap: it prices a collision, it does not forbid it "
+            "(docs/collision_avoidance.md certifies that no collision-free response is "
+            "cheaper)",
+            "not confirmed in general" if collided_any else "confirmed"))
     claims.append(Claim(
         "f(e^{tA} y_i(0)) peaks for vehicles 1, 2, 4 at about t = 4, 8, 6; vehicle 3 "
         "faces no collision risk.", "Sec. V, Fig. 4",
