@@ -667,7 +667,9 @@ def write_plots(
         by_scenario.setdefault(scen, {})[label] = r
     for scen, rs in by_scenario.items():
         first = next(iter(rs.values()))
-        shown = dict(list(rs.items())[:3])
+        preferred = [k for k in (SHIPPED_POLICY, "nash_discrete", "paper_nash") if k in rs]
+        order = preferred + [k for k in rs if k not in preferred]
+        shown = {k: rs[k] for k in order[:3]}
         paths.append(plot_collision_risk(first.config, first.x[0],
                                          out / f"{_safe(scen)}__collision_risk.png",
                                          rollouts=shown))

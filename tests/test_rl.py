@@ -34,8 +34,10 @@ SEEDS = list(range(30_000, 30_016))
 
 
 def _small(**kw):  # type: ignore[no-untyped-def]
+    # a short run: a larger constant learning rate than the shipped settings
     base = dict(total_timesteps=38_400, n_platoons=8, eval_freq=0, checkpoint_freq=0,
-                hyperparams={"batch_size": 800}, eval_seeds=SEEDS)
+                hyperparams={"batch_size": 800, "learning_rate": 1e-3},
+                lr_schedule="constant", eval_seeds=SEEDS)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -54,7 +56,7 @@ def test_short_training_improves_pi(trained) -> None:  # type: ignore[no-untyped
     untrained = make_model(tc, make_training_env(tc), None)
     before = evaluate_batched(policy_from_model(untrained, None, tc), cfg, SEEDS)["pi"]
     after = evaluate_batched(load_policy(out / "model.zip"), cfg, SEEDS)["pi"]
-    assert after.mean() < 0.5 * before.mean(), (after.mean(), before.mean())
+    assert after.mean() < 0.2 * before.mean(), (after.mean(), before.mean())
     assert res.timesteps >= tc.total_timesteps
     assert res.steps_per_second > 0
     assert res.final_eval["J_mean"] == pytest.approx(after.mean(axis=0).mean(), rel=1e-9)
