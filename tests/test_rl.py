@@ -274,3 +274,30 @@ def test_batched_best_response_env_matches_the_gymnasium_one(baseline: str) -> N
     assert dones.all() and (term or trunc)
     assert infos[0]["pi"] == pytest.approx(info["pi"], rel=1e-5)
     assert ret_vec[0] == pytest.approx(ret_gym, rel=1e-5, abs=1e-6)
+
+
+def test_bench_runs_on_the_shipped_agent(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from platoon_env.rl import shipped_model_path
+    from platoon_env.rl.bench import bench_main
+
+    rc = bench_main(["--model", str(shipped_model_path()), "--seeds", "10000:10002",
+                     "--out", str(tmp_path), "--throughput-seconds", "0.2", "--no-progress"])
+    assert rc == 0
+    rep = json.loads((tmp_path / "bench_rl.json").read_text())
+    assert rep["evaluation"]["seeds"] == 2
+    assert rep["evaluation"]["ratio"] > 0
+    assert rep["env_throughput"]["raw_vec_env"] > 0
+
+
+def test_shipped_agent_bundle() -> None:
+    from platoon_env.rl import shipped_model_path
+    from platoon_env.rl.policy import read_bundle_meta
+
+    path = shipped_model_path()
+    assert path.exists() and path.stat().st_size < 1_000_000
+    meta = read_bundle_meta(path)
+    assert meta["command"].startswith("python scripts/train.py")
+    assert TrainConfig.from_dict(meta["train_config"]).scenario == "paper_random"
+    assert meta["scenario_config"] == make_config("paper_random").to_dict()
+    pol = load_policy()
+    assert pol.action_bound == meta["action_bound"]
