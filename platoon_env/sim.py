@@ -77,7 +77,7 @@ def make_model(config: PlatoonConfig) -> Model:
     to_go[-1] = 0.0
     E = expA(tau[None, :], to_go[:, None])  # (K+1, N+1, 3, 3)
     free = np.stack([E[..., 0, 2], E[..., 1, 2], E[..., 2, 2]], axis=1)
-    # entries (0,1) = s and (0,0) = (1,1) = 1 are applied in _free_errors
+    # entries (0,1) = s and (0,0) = (1,1) = 1 are applied in _flat_free_errors
     omega = np.array(config.omega)
     mu = np.array(config.mu)
     model = Model(
@@ -125,32 +125,53 @@ class StepResult(NamedTuple):
     u: F64  # (B, N+1) applied inputs (leader first)
 
 
-def _free_errors(
-    model: Model, x: F64, k: NDArray[np.int64], dx: F64 | None = None
+def _flat_differences(x: F64) -> F64:
+    """d (3, B (N+1)): x_j - x_{j+1} per component on the flat vehicle axis; slot j of a
+    platoon is follower j+1, slot N (the last of each platoon) is scratch."""
+    M = x.shape[0] * x.shape[1]
+    xf = x.reshape(M, 3)
+    d = np.empty((3, M))
+    d[:, -1] = 0.0
+    np.subtract(xf[:-1].T, xf[1:].T, out=d[:, :-1])
+    return d
+
+
+def _flat_free_errors(
+    model: Model, x: F64, k: NDArray[np.int64], d: F64, spacing: F64
 ) -> F64:
-    """yhat_i = e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i: the error at T
-    if no vehicle applied any more input, (B, N, 3). Component-wise, using
-    e^{sA} = [[1, s, c0], [0, 1, c1], [0, 0, c2]] per vehicle (see ``dynamics.expA``).
-    ``dx`` may pass the precomputed differences x_{i-1} - x_i (B, N, 3)."""
+    """yhat (3, B (N+1)) on the flat axis of :func:`_flat_differences` (``d``), with
+    ``spacing`` the tiled d_i: yhat_i = e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i
+    - d_hat_i, the error at T if no vehicle applied any more input. Component-wise, with
+    e^{sA} = [[1, s, c0], [0, 1, c1], [0, 0, c2]] per vehicle (``dynamics.expA``)."""
+    B, n1 = x.shape[0], x.shape[1]
+    M = B * n1
     K = model.n_steps
     a = x[..., 2]  # (B, N+1)
     if k.shape[0] == 1 or bool((k == k[0]).all()):
         # the usual case: every platoon at the same step -> one row of the table
         k0 = min(int(k[0]), K)
-        c = model.free_coeffs[k0]  # (3, N+1)
+        ca = (model.free_coeffs[k0][:, None, :] * a[None]).reshape(3, M)
         s: F64 | float = model.config.horizon - model.config.dt * k0 if k0 < K else 0.0
-        ca = c * a[:, None, :]  # (B, 3, N+1)
     else:
         kk = np.minimum(k, K)
-        ca = model.free_coeffs[kk] * a[:, None, :]
-        s = np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk)[:, None]
-    dca = ca[..., :-1] - ca[..., 1:]  # (B, 3, N): c0 a, c1 a, c2 a differences
-    y = x[..., :-1, :] - x[..., 1:, :] if dx is None else dx
-    out = np.empty(y.shape)
-    out[..., 0] = y[..., 0] - model.spacing + s * y[..., 1] + dca[:, 0]
-    out[..., 1] = y[..., 1] + dca[:, 1]
-    out[..., 2] = dca[:, 2]
+        ca = (model.free_coeffs[kk] * a[:, None, :]).transpose(1, 0, 2).reshape(3, M)
+        s = np.repeat(np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk), n1)
+    dca = np.empty((3, M))  # c0 a, c1 a, c2 a differences
+    dca[:, -1] = 0.0
+    np.subtract(ca[:, :-1], ca[:, 1:], out=dca[:, :-1])
+    out = np.empty((3, M))
+    out[0] = d[0] - spacing + s * d[1] + dca[0]
+    out[1] = d[1] + dca[1]
+    out[2] = dca[2]
     return out
+
+
+def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
+    """yhat of :func:`_flat_free_errors` as (B, N, 3)."""
+    B, n1 = x.shape[0], x.shape[1]
+    yhat = _flat_free_errors(model, x, k, _flat_differences(x), _tiled(model, B)["spacing"])
+    # contiguous: einsum's reduction order (last bits) depends on the memory layout
+    return np.ascontiguousarray(yhat.T.reshape(B, n1, 3)[:, :-1, :])
 
 
 def _terminal_cost(model: Model, y: F64) -> F64:
@@ -317,33 +338,15 @@ def observe(model: Model, state: SimState) -> NDArray[np.float32]:
     x = state.x
     B, n1 = x.shape[0], x.shape[1]
     M = B * n1
-    K = model.n_steps
     tiles = _tiled(model, B)
-    xf = x.reshape(M, 3)
     F = np.empty((OBS_DIM, M))  # (fields, B (N+1))
-    d = np.empty((3, M))  # x_j - x_{j+1} per component
-    d[:, -1] = 0.0
-    np.subtract(xf[:-1].T, xf[1:].T, out=d[:, :-1])
+    d = _flat_differences(x)
     k = state.k
-    a = x[..., 2]  # (B, N+1)
-    if k.shape[0] == 1 or bool((k == k[0]).all()):
-        k0 = min(int(k[0]), K)
-        ca = (model.free_coeffs[k0][:, None, :] * a[None]).reshape(3, M)
-        s: F64 | float = model.config.horizon - model.config.dt * k0 if k0 < K else 0.0
-    else:
-        kk = np.minimum(k, K)
-        ca = (model.free_coeffs[kk] * a[:, None, :]).transpose(1, 0, 2).reshape(3, M)
-        s = np.repeat(np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk), n1)
-    dca = np.empty((3, M))
-    dca[:, -1] = 0.0
-    np.subtract(ca[:, :-1], ca[:, 1:], out=dca[:, :-1])
     F[0] = d[0] - tiles["spacing"]
     F[1:3] = d[1:3]
-    F[3] = F[0] + s * d[1] + dca[0]
-    F[4] = d[1] + dca[1]
-    F[5] = dca[2]
+    F[3:6] = _flat_free_errors(model, x, k, d, tiles["spacing"])
     F[6] = d[0] - tiles["safe"]
-    F[7] = np.repeat(1.0 - k / K, n1)
+    F[7] = np.repeat(1.0 - k / model.n_steps, n1)
     F[8] = state.u_prev.reshape(M)
     F[9:12] = tiles["static"]
     obs: NDArray[np.float32] = F.T.astype(np.float32).reshape(B, n1, OBS_DIM)[:, :-1, :]
