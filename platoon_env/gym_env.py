@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
+from platoon_env import information
 from platoon_env.config import PlatoonConfig
 from platoon_env.env import PlatoonParallelEnv
 from platoon_env.spaces import adapter_config, joint_action_space, joint_observation_space
@@ -34,9 +35,10 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     as it was; out-of-range entries are clipped (``info["clipped"]``).
 
     ## Observation Space
-    ``Box((N * 12,), float32)``: the N per-follower observations of
-    :class:`~platoon_env.env.PlatoonParallelEnv`, concatenated in vehicle order (the
-    bounds are the agents' own, :func:`platoon_env.spaces.joint_observation_space`).
+    ``Box((N * D,), float32)``: the N per-follower observations of
+    :class:`~platoon_env.env.PlatoonParallelEnv` (D = 12, or 16 under an information
+    topology: :func:`platoon_env.information.obs_fields`), concatenated in vehicle order
+    (the bounds are the agents' own, :func:`platoon_env.spaces.joint_observation_space`).
 
     ## Rewards
     Sum over followers of the ParallelEnv's rewards (return = -sum_i J_i).
@@ -47,7 +49,12 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``truncated`` only from a limit outside the game, e.g.
     ``gym.make(id, max_episode_steps=m)`` with m < K (Gymnasium's ``TimeLimit``).
     ``info`` holds per-vehicle arrays ``pi``, ``effort``, ``terminal``,
-    ``collision_cost``, ``min_gap``, ``collided`` and ``clipped``.
+    ``collision_cost``, ``min_gap``, ``collided`` and ``clipped`` (:data:`INFO_KEYS`),
+    and, with imperfect information (``config.imperfect_information``), the
+    ParallelEnv's information keys stacked over the vehicles
+    (:data:`platoon_env.information.INFO_KEYS`): ``sensor_noise`` (N, 3),
+    ``v2v_received`` (N, C), ``v2v_age``, ``v2v_lost``, ``v2v_lost_total`` (N, L)
+    (docs/information.md); with perfect information no such keys.
 
     ## Arguments
     ``CentralizedPlatoonEnv(config=None, scenario="paper_random", render_mode=None,
@@ -77,7 +84,8 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     @staticmethod
     def _stack(infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
         vals = list(infos.values())
-        return {k: np.array([v[k] for v in vals]) for k in INFO_KEYS}
+        keys = (*INFO_KEYS, *(k for k in information.INFO_KEYS if k in vals[0]))
+        return {k: np.array([v[k] for v in vals]) for k in keys}
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -57,8 +57,9 @@ class BestResponseEnv(gym.Env[F32, F32]):
     baseline's own input for vehicle i (:class:`~platoon_env.rl.br_vec.BRSpec`).
 
     ## Observation Space
-    ``Box((12 + extras,), float32)``: vehicle i's observation in the ParallelEnv
-    (:data:`platoon_env.sim.OBS_FIELDS`), plus u_base (``"baseline"``) and the effect of
+    ``Box((D + extras,), float32)``: vehicle i's observation in the ParallelEnv
+    (:data:`platoon_env.sim.OBS_FIELDS`; D = 12, or 16 with an information topology,
+    :func:`platoon_env.information.obs_fields`), plus u_base (``"baseline"``) and the effect of
     the predecessor's remaining baseline inputs P_i(k) (``"strategy"``, from a rollout of
     the baseline from the same initial state at every reset).
 
@@ -107,7 +108,8 @@ class BestResponseEnv(gym.Env[F32, F32]):
         self.shaping = shaping
         spec = spec if spec is not None else BRSpec(5.0, "plain", None)
         self.learner_spec = dataclasses.replace(
-            spec, action_bound=float(min(spec.action_bound, config.u_max)))
+            spec, action_bound=float(min(spec.action_bound, config.u_max)),
+            topology=config.topology)
         self.action_bound = self.learner_spec.action_bound
         mode = "shaped" if shaping == "env" else "terminal"
         self.config = config.replace(reward_mode=mode, action_scale="absolute")

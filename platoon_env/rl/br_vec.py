@@ -13,7 +13,8 @@ not enter J_i); only the initial states are limited to the pool.
 
 **The learner** (:class:`BRSpec`) sees, by ``observation``:
 
-* ``"plain"``: its 12 env floats;
+* ``"plain"``: its env floats (12; 16 under an information topology, whose 4 fields
+  follow the 12 as in :func:`platoon_env.information.obs_fields`);
 * ``"baseline"``: those plus u_base, the baseline's own input for it at this step (here:
   on the baseline's own path, the pool's input table; the Gymnasium env asks the
   baseline in the current state; the same for the open-loop plans ``paper_nash`` and
@@ -45,6 +46,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from platoon_env import sim
 from platoon_env.batch import PlatoonBatch
 from platoon_env.config import PlatoonConfig
+from platoon_env.information import EXTRA_FIELDS
 from platoon_env.model import model_of
 from platoon_env.rl.shaping import LQPotential
 from platoon_env.spaces import observation_space
@@ -55,18 +57,23 @@ __all__ = ["BR_OBSERVATIONS", "BRSpec", "BestResponseVecEnv", "baseline_pool",
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 
-#: The learner's observation kinds and their sizes.
+#: The learner's observation kinds and their sizes under the predecessor topology (a
+#: topology adds its 4 fields, :attr:`BRSpec.obs_dim`).
 BR_OBSERVATIONS = {"plain": sim.OBS_DIM, "baseline": sim.OBS_DIM + 1,
                    "strategy": sim.OBS_DIM + 4}
 
 
 @dataclass(frozen=True)
 class BRSpec:
-    """The best-response learner's observation and action (module docstring)."""
+    """The best-response learner's observation and action (module docstring).
+
+    ``topology``: the information topology of the env observations it reads (the
+    best-response envs set it to their config's, so the learner sees every field)."""
 
     action_bound: float
     observation: str = "strategy"
     residual_scale: float | None = 0.5
+    topology: str = "predecessor"
 
     def __post_init__(self) -> None:
         if not float(self.action_bound) > 0:
@@ -77,15 +84,23 @@ class BRSpec:
         if self.residual_scale is not None and not float(self.residual_scale) > 0:
             raise ValueError(f"residual_scale must be None or > 0, got "
                              f"{self.residual_scale!r}")
+        if self.topology not in EXTRA_FIELDS:
+            raise ValueError(f"topology must be one of {list(EXTRA_FIELDS)}, got "
+                             f"{self.topology!r}")
+
+    @property
+    def env_dim(self) -> int:
+        """D, the width of the env observations it reads (12, or 16 with a topology)."""
+        return sim.OBS_DIM + len(EXTRA_FIELDS[self.topology])
 
     @property
     def obs_dim(self) -> int:
-        return BR_OBSERVATIONS[self.observation]
+        return BR_OBSERVATIONS[self.observation] + self.env_dim - sim.OBS_DIM
 
     def features(self, obs: NDArray[Any], u_base: NDArray[Any], effect: NDArray[Any]) -> F32:
-        """(M, obs_dim) float32 from the env obs (M, 12), u_base (M,) [m/s^2] and the
+        """(M, obs_dim) float32 from the env obs (M, D), u_base (M,) [m/s^2] and the
         predecessor effect (M, 3)."""
-        o = np.asarray(obs, dtype=np.float64).reshape(-1, sim.OBS_DIM)
+        o = np.asarray(obs, dtype=np.float64).reshape(-1, self.env_dim)
         parts = [o]
         if self.observation != "plain":
             parts.append(np.asarray(u_base, dtype=np.float64).reshape(-1, 1))
@@ -103,7 +118,12 @@ class BRSpec:
         return np.asarray(np.clip(u, -b, b), dtype=np.float64)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The fields (``topology`` left out when ``"predecessor"``, as before
+        topologies)."""
+        d = dataclasses.asdict(self)
+        if d["topology"] == "predecessor":
+            del d["topology"]
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> BRSpec:
@@ -176,7 +196,8 @@ class BestResponseVecEnv(VecEnv):
         spec = spec if spec is not None else BRSpec(5.0, "plain", None)
         #: the learner's observation and action (``spec`` is the VecEnv's env spec)
         self.learner_spec = dataclasses.replace(
-            spec, action_bound=float(min(spec.action_bound, config.u_max)))
+            spec, action_bound=float(min(spec.action_bound, config.u_max)),
+            topology=config.topology)
         seeds = [int(s) for s in pool_seeds]
         self.pool_x0, self.pool_u = baseline_pool(self.config, baseline, seeds)
         self.pool_effect = predecessor_effect(self.config, self.vehicle, self.pool_u)
@@ -301,7 +322,11 @@ def feature_box(config: PlatoonConfig, spec: BRSpec) -> Any:
     from gymnasium import spaces
 
     base = observation_space(config)
-    extra = spec.obs_dim - sim.OBS_DIM
+    if base.shape != (spec.env_dim,):
+        raise ValueError(f"the learner reads {spec.env_dim} env fields (topology "
+                         f"{spec.topology!r}); the config's observations have "
+                         f"{base.shape[0]} (topology {config.topology!r})")
+    extra = spec.obs_dim - spec.env_dim
     inf = np.full(extra, np.inf, dtype=np.float32)
     return spaces.Box(np.concatenate([base.low, -inf]), np.concatenate([base.high, inf]),
                       dtype=np.float32)

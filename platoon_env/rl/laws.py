@@ -26,7 +26,10 @@ differ only in the estimate of P_i:
   of the observation): the information in the message is all the observation lacks.
 
 Both are exact for the absolute effort term without collision avoidance (the stated PI
-of ``paper_random``); on other PIs they are still well-defined laws.
+of ``paper_random``); on other PIs they are still well-defined laws. They read the 12
+base fields of :data:`platoon_env.sim.OBS_FIELDS` by position, so observations (B, N, D)
+may carry more fields after them (an information topology's 4, D = 16), which the laws
+ignore.
 """
 
 from __future__ import annotations
@@ -103,7 +106,7 @@ class LQTables:
 
 
 def lq_hold_inputs(tables: LQTables, obs: NDArray[Any]) -> F64:
-    """The ``lq_hold`` law: inputs (B, N) [m/s^2] for observations (B, N, 12)."""
+    """The ``lq_hold`` law: inputs (B, N) [m/s^2] for observations (B, N, D)."""
     o = np.asarray(obs, dtype=np.float64)
     k = tables.step_index(o[:, 0])
     v = np.arange(tables.n_followers)
@@ -112,7 +115,7 @@ def lq_hold_inputs(tables: LQTables, obs: NDArray[Any]) -> F64:
 
 
 def lq_v2v_plan(tables: LQTables, obs: NDArray[Any]) -> tuple[F64, F64, F64]:
-    """The ``lq_v2v`` law for observations (B, N, 12): inputs u (B, N) [m/s^2], the
+    """The ``lq_v2v`` law for observations (B, N, D): inputs u (B, N) [m/s^2], the
     planned terminal errors e (B, N, 3) every vehicle sends, and the predecessor effect
     P (B, N, 3) each vehicle computed from its predecessor's message."""
     o = np.asarray(obs, dtype=np.float64)
@@ -137,7 +140,7 @@ def lq_v2v_plan(tables: LQTables, obs: NDArray[Any]) -> tuple[F64, F64, F64]:
 
 
 def law_inputs(law: str, tables: LQTables, obs: NDArray[Any]) -> F64:
-    """Inputs (B, N) of the law named ``law`` (:data:`LAWS`) for obs (B, N, 12)."""
+    """Inputs (B, N) of the law named ``law`` (:data:`LAWS`) for obs (B, N, D)."""
     if law == "lq_hold":
         return lq_hold_inputs(tables, obs)
     if law == "lq_v2v":
@@ -165,7 +168,7 @@ class LQLawPolicy:
         self._scale = cfg.u_max if cfg.action_scale == "normalized" else 1.0
 
     def inputs_batch(self, obs: NDArray[Any]) -> F64:
-        """Physical inputs (B, N) [m/s^2] for observations (B, N, 12)."""
+        """Physical inputs (B, N) [m/s^2] for observations (B, N, D)."""
         return law_inputs(self.law, self.tables, obs)
 
     def act(self, obs: Obs) -> dict[str, NDArray[np.float32]]:

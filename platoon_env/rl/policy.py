@@ -1,7 +1,8 @@
 """A trained SB3 model as a joint policy with the baselines' interface.
 
 One shared actor drives every follower: each vehicle's observation (12 floats,
-:data:`platoon_env.sim.OBS_FIELDS`, plus the V2V message for a ``"v2v"`` agent) goes
+:data:`platoon_env.sim.OBS_FIELDS`; 16 for an agent trained under an information
+topology; plus the V2V message for a ``"v2v"`` agent: :mod:`platoon_env.rl.agent`) goes
 through the observation normalisation the model was trained with (VecNormalize's
 running mean and variance, frozen); the actor's deterministic action a in [-1, 1] is
 clipped and becomes the physical input u = action_bound * a (plain agent) or
@@ -27,7 +28,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from platoon_env import sim
 from platoon_env.config import PlatoonConfig
 from platoon_env.env import PlatoonParallelEnv, agent_name
 
@@ -158,7 +158,7 @@ class SB3Policy:
         return np.clip(np.asarray(a, dtype=np.float64).reshape(-1), -1.0, 1.0)
 
     def inputs_batch(self, obs: NDArray[Any], config: PlatoonConfig | None = None) -> F64:
-        """Physical inputs u (B, N) [m/s^2] for env observations (B, N, 12) of
+        """Physical inputs u (B, N) [m/s^2] for env observations (B, N, D) of
         ``config`` (default: the policy's): :func:`platoon_env.policy.rollout_batch`
         takes ``functools.partial(policy.inputs_batch, config=cfg)``."""
         io = self.io(config)
@@ -167,13 +167,16 @@ class SB3Policy:
         return np.asarray(io.inputs(o, a), dtype=np.float64)
 
     def inputs(self, obs: NDArray[Any]) -> F64:
-        """Physical inputs u (M,) [m/s^2] for raw observations (M, 12) of any vehicles
-        (plain agents only: a residual or V2V agent needs :meth:`inputs_batch`)."""
+        """Physical inputs u (M,) [m/s^2] for raw observations (M, D) of any vehicles
+        (plain agents only: a residual or V2V agent needs :meth:`inputs_batch`); the
+        fields the agent reads (:meth:`~platoon_env.rl.agent.AgentSpec.read`)."""
         if self.agent.needs_platoon:
             raise ValueError(
                 "this agent needs the whole platoon's observations: use inputs_batch "
-                "(obs (B, N, 12))")
-        return self.action_bound * self.actions(np.asarray(obs).reshape(-1, sim.OBS_DIM))
+                "(obs (B, N, D))")
+        o = np.asarray(obs)
+        o = self.agent.read(o.reshape(-1, o.shape[-1] if o.ndim else 1))
+        return self.action_bound * self.actions(o)
 
     def act(self, obs: Mapping[str, NDArray[np.float32]]) -> dict[str, NDArray[np.float32]]:
         """Observations dict -> actions dict in the env's convention."""

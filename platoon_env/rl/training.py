@@ -4,8 +4,8 @@ platoon is one SB3 sub-env).
 
 The environment stack, inside out::
 
-    PlatoonSB3VecEnv(num_platoons, config')   per-follower obs (12,), action (1,) in [-1, 1]
-    VecAgent(spec)                             the agent's features (12 or 15) and action:
+    PlatoonSB3VecEnv(num_platoons, config')   per-follower obs (D,), action (1,) in [-1, 1]
+    VecAgent(spec)                             the agent's features (D, or D + 3) and action:
                                                u = bound a, or law(obs) + scale a (residual)
     VecMonitor(info_keywords=("pi",))          episode return (= -J_i) and J_i logged
     VecLQShaping                               (reward="lq_shaped") LQ cost-to-go potential
@@ -13,7 +13,12 @@ The environment stack, inside out::
 
 where ``config'`` is the scenario with ``action_scale="normalized"``, ``u_max`` = the
 agent's ``action_bound`` and the reward mode the shaping needs, and ``spec`` the
-:class:`~platoon_env.rl.agent.AgentSpec` of the run (observation, residual law).
+:class:`~platoon_env.rl.agent.AgentSpec` of the run (observation, residual law, and the
+scenario's information topology: D = 12, or 16 with a topology, whose 4 fields are
+inputs of the actor; :mod:`platoon_env.rl.agent`). The information options (sensor
+noise, V2V delay and loss, topology) are scenario fields: a scenario that sets them
+(``paper_random_realistic``, ``leader_braking_plf``) or ``scenario_overrides`` (the
+CLI's ``--set``) train under them with nothing else changed.
 Evaluation (periodic, on held-out seeds, and in :mod:`platoon_env.evaluation`) always
 uses the *unmodified* scenario and the PI J_i from the env, whatever the reward used for
 training.
@@ -219,9 +224,10 @@ class TrainConfig:
         return float(min(self.action_bound, self.scenario_config().u_max))
 
     def agent_spec(self) -> AgentSpec:
-        """The agent's observation and action convention."""
+        """The agent's observation and action convention (the actor reads every field
+        of the scenario's observations, its topology's included)."""
         return AgentSpec(self.bound(), self.observation, self.residual,
-                         float(self.residual_scale))
+                         float(self.residual_scale), self.scenario_config().topology)
 
     def training_config(self) -> PlatoonConfig:
         """The scenario as the agent is trained on (normalised actions of its bound)."""

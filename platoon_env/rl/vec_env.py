@@ -2,7 +2,8 @@
 :class:`PlatoonSB3VecEnv`, an adapter on :class:`platoon_env.batch.PlatoonBatch`.
 
 ``num_envs`` = B * N; sub-env j is follower ``j % N + 1`` of platoon ``j // N``, with the
-per-follower observation (12,) and action (1,) of
+per-follower observation (D,) (D = 12, or 16 under an information topology:
+:func:`platoon_env.information.obs_fields`) and action (1,) of
 :class:`platoon_env.env.PlatoonParallelEnv`, so one shared policy drives every vehicle.
 Same-step autoreset, as SB3 expects (``AutoresetMode.SAME_STEP`` of
 :meth:`platoon_env.batch.PlatoonBatch.autoreset_step`): when a platoon's episode ends,
@@ -35,8 +36,8 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn
 
-from platoon_env import sim
-from platoon_env.batch import PlatoonBatch
+from platoon_env import information, sim
+from platoon_env.batch import PlatoonBatch, Rows
 from platoon_env.config import PlatoonConfig
 from platoon_env.rl.agent import AgentIO, AgentSpec, feature_space
 from platoon_env.spaces import ActionMap, action_space, adapter_config, observation_space
@@ -49,12 +50,32 @@ F64 = NDArray[np.float64]
 Indices = None | int | Iterable[int]
 
 
+class _EndInfoBatch(PlatoonBatch):
+    """A :class:`~platoon_env.batch.PlatoonBatch` that keeps, at every reset, the
+    information infos (:meth:`~platoon_env.batch.PlatoonBatch.info_columns`) of the
+    state it replaces: under SAME_STEP autoreset, those of the episodes that just ended,
+    which :class:`~platoon_env.batch.Transition` does not carry (it has their final
+    state and observations, not their information state)."""
+
+    def __init__(self, config: PlatoonConfig, num_platoons: int) -> None:
+        super().__init__(config, num_platoons)
+        #: info_columns() as they were before the latest reset ({}: none yet, or
+        #: perfect information)
+        self.ended_info: dict[str, Any] = {}
+
+    def reset(self, idx: Rows | None = None, initial_state: Any = None) -> None:
+        before = self.info_columns()
+        super().reset(idx, initial_state)
+        self.ended_info = before
+
+
 class PlatoonSB3VecEnv(VecEnv):
     """Every follower of B platoons as one SB3 sub-env (parameter sharing).
 
     ``num_envs`` = B * N; sub-env j is follower ``j % N + 1`` of platoon ``j // N``.
-    Observation ``Box((12,), float32)``: the smallest Box holding every follower's
-    ParallelEnv observation space (``platoon_env.spaces.observation_space(config)``);
+    Observation ``Box((D,), float32)`` (D = :attr:`obs_dim`, 12 or 16 with a topology):
+    the smallest Box holding every follower's ParallelEnv observation space
+    (``platoon_env.spaces.observation_space(config)``);
     action ``Box((1,), float32)`` (in [-1, 1] by default, as CentralizedPlatoonEnv).
     Rewards (B * N,) float64 are the core's per-vehicle
     rewards, so each vehicle's undiscounted return is -J_i (terminal reward mode).
@@ -67,6 +88,14 @@ class PlatoonSB3VecEnv(VecEnv):
     ``min_gap``, ``collided`` (so ``VecMonitor(venv, info_keywords=("pi",))`` logs
     J_i). Other infos are empty dicts. ``reset_infos[j]`` holds ``platoon``,
     ``vehicle`` and ``shaping_offset``.
+
+    Imperfect information (``config.imperfect_information``): every info, per-step,
+    end-of-episode and ``reset_infos[j]``, also holds the ParallelEnv's information keys
+    (:data:`platoon_env.information.INFO_KEYS`: ``sensor_noise``, ``v2v_received``,
+    ``v2v_age``, ``v2v_lost``, ``v2v_lost_total``) of its vehicle, with the values of
+    the ParallelEnv seeded s + b: at an episode end those of its last step, in
+    ``reset_infos`` those of the next episode's start. With perfect information the
+    infos are as above (no such keys).
 
     Seeding: ``seed(s)`` sets ``_seeds[j] = s + j // N``, so platoon b uses
     s + b at the next ``reset()`` (what ``PPO(seed=s)`` calls), as in
@@ -98,9 +127,11 @@ class PlatoonSB3VecEnv(VecEnv):
         config = adapter_config(config, scenario, overrides)
         self.config = config
         self.render_mode: str | None = None
-        self.batch = PlatoonBatch(config, num_platoons)
+        self.batch = _EndInfoBatch(config, num_platoons)
         self.num_platoons = self.batch.num_platoons
         self.n_followers = config.n_followers
+        #: D, the width of a follower's observation (information.obs_dim(config))
+        self.obs_dim = information.obs_dim(config)
         self.action_map = ActionMap.of(config)
         self._pending: F64 | None = None  # (B, N) inputs queued by step_async
         self._next_x0: F64 | None = None  # (B, N+1, 3) starts queued by set_options
@@ -136,7 +167,7 @@ class PlatoonSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self._set_reset_infos(rows)
-        return self.batch.observe().reshape(self.num_envs, sim.OBS_DIM)
+        return self.batch.observe().reshape(self.num_envs, self.obs_dim)
 
     def set_options(self, options: list[dict[str, Any]] | dict[str, Any] | None = None) -> None:
         """Options of the next :meth:`reset`: one dict for every sub-env, or a list of one
@@ -219,13 +250,24 @@ class PlatoonSB3VecEnv(VecEnv):
             self._fill_terminal_infos(infos, t.reset_rows, t.final_obs, t.final_state,
                                       t.terminated, t.truncated)
             self._set_reset_infos(t.reset_rows)
-        return t.obs.reshape(self.num_envs, sim.OBS_DIM), reward, dones, infos
+        # imperfect information: what each vehicle measured, received and lost (the
+        # platoons that ended report their episode's last step)
+        columns = self.batch.info_columns()
+        if columns:
+            ended = self.batch.ended_info
+            for key, v in columns.items():
+                if t.reset_rows.size:
+                    v[t.reset_rows] = ended[key][t.reset_rows]
+                flat = v.reshape(self.num_envs, *v.shape[2:])
+                for j, info in enumerate(infos):
+                    info[key] = flat[j]
+        return t.obs.reshape(self.num_envs, self.obs_dim), reward, dones, infos
 
     def _fill_terminal_infos(
         self,
         infos: list[dict[str, Any]],
         rows: NDArray[np.intp],
-        final_obs: F32,  # (len(rows), N, 12)
+        final_obs: F32,  # (len(rows), N, D)
         s: sim.SimState,  # (B, ...) at the episode end
         terminated: NDArray[np.bool_],  # (B,)
         truncated: NDArray[np.bool_],  # (B,)
@@ -243,7 +285,7 @@ class PlatoonSB3VecEnv(VecEnv):
             "collided": s.collided[rows],
         }
         lists = {k: v.reshape(-1).tolist() for k, v in cols.items()}
-        flat_obs = final_obs.reshape(-1, sim.OBS_DIM)
+        flat_obs = final_obs.reshape(-1, self.obs_dim)
         truncs = np.repeat(trunc, n).tolist()
         js = (rows[:, None] * n + np.arange(n)).reshape(-1).tolist()
         for m, j in enumerate(js):
@@ -257,9 +299,11 @@ class PlatoonSB3VecEnv(VecEnv):
         assert s is not None
         n = self.n_followers
         offsets = s.shaping_offset[rows].reshape(-1).tolist()
+        columns = self.batch.info_columns()  # {} with perfect information
         for m, (b, i) in enumerate((b, i) for b in rows.tolist() for i in range(n)):
             self.reset_infos[b * n + i] = {
-                "platoon": b, "vehicle": i + 1, "shaping_offset": offsets[m]
+                "platoon": b, "vehicle": i + 1, "shaping_offset": offsets[m],
+                **{key: v[b, i] for key, v in columns.items()},
             }
 
     def close(self) -> None:
@@ -330,8 +374,11 @@ class VecAgent(VecEnvWrapper):
     """Applies an :class:`AgentSpec` to a :class:`~platoon_env.rl.vec_env.PlatoonSB3VecEnv`
     whose config has ``action_scale="normalized"`` and ``u_max = spec.action_bound``:
     observations become the agent's features, the actor's actions the env's
-    normalised actions u / action_bound. ``raw_obs`` holds the env's last (B N, 12)
-    observations (what the shaping potential reads)."""
+    normalised actions u / action_bound. ``raw_obs`` holds the env's last (B N, D)
+    observations (D = ``information.obs_dim(config)``; the shaping potential reads
+    their 12 base fields). An agent of the config's topology gets every field of the
+    env's observation, the topology's 4 at their positions 12..15
+    (:func:`platoon_env.information.obs_fields`), as inputs of its actor."""
 
     def __init__(self, venv: VecEnv, config: PlatoonConfig, spec: AgentSpec) -> None:
         self.io = AgentIO(spec, config)
@@ -339,10 +386,13 @@ class VecAgent(VecEnvWrapper):
         if venv.num_envs % self.n:
             raise ValueError(f"num_envs {venv.num_envs} is not a multiple of N = {self.n}")
         super().__init__(venv, observation_space=feature_space(config, spec))
-        self.raw_obs: F32 = np.zeros((venv.num_envs, sim.OBS_DIM), dtype=np.float32)
+        d = self.io.env_dim
+        self.raw_obs: F32 = np.zeros((venv.num_envs, d), dtype=np.float32)
+        #: the features are not the env's observations (V2V plan, or fields dropped)
+        self._converts = spec.observation != "plain" or spec.obs_dim != d
 
     def _features(self, flat: NDArray[Any]) -> F32:
-        o = np.asarray(flat).reshape(-1, self.n, sim.OBS_DIM)
+        o = np.asarray(flat).reshape(-1, self.n, self.io.env_dim)
         return self.io.features(o).reshape(len(flat), -1)
 
     def reset(self) -> F32:
@@ -351,7 +401,7 @@ class VecAgent(VecEnvWrapper):
         return self._features(self.raw_obs)
 
     def step_async(self, actions: NDArray[Any]) -> None:
-        o = self.raw_obs.reshape(-1, self.n, sim.OBS_DIM)
+        o = self.raw_obs.reshape(-1, self.n, self.io.env_dim)
         a = np.asarray(actions, dtype=np.float64).reshape(o.shape[0], self.n)
         u = self.io.inputs(o, a)
         self.venv.step_async((u / self.io.spec.action_bound).reshape(-1, 1))
@@ -359,7 +409,7 @@ class VecAgent(VecEnvWrapper):
     def step_wait(self) -> Any:
         obs, rew, dones, infos = self.venv.step_wait()
         self.raw_obs = np.asarray(obs, dtype=np.float32)
-        if self.io.spec.observation != "plain" and dones.any():
+        if self._converts and dones.any():
             # the terminal observations in the agent's features (a platoon ends as one)
             idx = np.flatnonzero(dones)
             term = np.stack([infos[j]["terminal_observation"] for j in idx])
