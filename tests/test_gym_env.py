@@ -139,3 +139,45 @@ def test_centralized_refuses_misshapen_and_non_real_actions() -> None:
     wrapped.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(4,\)"):
         wrapped.step(np.zeros((1, 4), np.float32))
+
+
+@pytest.mark.parametrize("topology", ["predecessor", "predecessor_leader"])
+def test_centralized_infos_carry_the_information_keys(topology: str) -> None:
+    """Under imperfect information the info also holds the ParallelEnv's information
+    keys, stacked over the vehicles, equal to a ParallelEnv's of the same seed at the
+    reset and every step; the observation is the N observations of D fields each."""
+    from platoon_env import PlatoonParallelEnv, make_config
+    from platoon_env.gym_env import INFO_KEYS
+    from platoon_env.information import INFO_KEYS as INFORMATION_KEYS
+    from platoon_env.information import obs_fields
+
+    cfg = make_config("paper_random", horizon=1.0, action_scale="normalized", v2v_delay=1,
+                      packet_loss=0.3, sensor_noise=(0.1, 0.1, 0.2), topology=topology)
+    env = CentralizedPlatoonEnv(cfg)
+    ref = PlatoonParallelEnv(cfg)
+    agents = ref.possible_agents
+    obs, info = env.reset(seed=5)
+    ref_obs, ref_info = ref.reset(seed=5)
+    assert obs.shape == env.observation_space.shape == (4 * len(obs_fields(cfg)),)
+    rng = np.random.default_rng(1)
+    for k in range(cfg.n_steps + 1):
+        assert set(info) == {*INFO_KEYS, *INFORMATION_KEYS}
+        assert np.array_equal(obs, np.concatenate([ref_obs[a] for a in agents]))
+        for key in (*INFO_KEYS, *INFORMATION_KEYS):
+            assert np.array_equal(info[key], np.array([ref_info[a][key] for a in agents]))
+        if k == cfg.n_steps:
+            break
+        a = rng.uniform(-1, 1, 4).astype(np.float32)
+        obs, _, _, _, info = env.step(a)
+        ref_obs, _, _, _, ref_info = ref.step({ag: a[i:i + 1] for i, ag in enumerate(agents)})
+    assert info["v2v_lost_total"].sum() > 0 and info["sensor_noise"].std() > 0
+
+
+def test_centralized_infos_have_no_information_keys_by_default() -> None:
+    from platoon_env.gym_env import INFO_KEYS
+
+    env = CentralizedPlatoonEnv()
+    _, info = env.reset(seed=0)
+    assert set(info) == set(INFO_KEYS)
+    _, _, _, _, info = env.step(np.zeros(4, np.float32))
+    assert set(info) == set(INFO_KEYS)

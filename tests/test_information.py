@@ -335,32 +335,75 @@ def test_vector_env_equals_parallel_envs_with_information_infos() -> None:
                 assert np.array_equal(inf[key][b], np.stack([ri[ag][key] for ag in agents]))
 
 
-def test_sb3_vec_env_honours_the_options() -> None:
+def _info_part(info: dict[str, Any]) -> dict[str, Any]:
+    return {k: info[k] for k in INFO_KEYS if k in info}
+
+
+@pytest.mark.parametrize("topology", ["predecessor", "predecessor_leader", "two_predecessor"])
+def test_sb3_vec_env_honours_the_options(topology: str) -> None:
     """Per vehicle: the SB3 VecEnv's observations (same-step autoreset, so several
-    episodes) equal ParallelEnvs seeded s + b, noise and losses included."""
+    episodes; 16 fields under a topology) and its information infos, per step, at each
+    episode end (its last step) and in reset_infos (the next episode's start), equal
+    those of ParallelEnvs seeded s + b, noise and losses included."""
     pytest.importorskip("stable_baselines3")
     from platoon_env.rl.vec_env import PlatoonSB3VecEnv
 
-    cfg = _cfg(action_scale="normalized", horizon=1.0, **OPTIONS)
+    cfg = _cfg(action_scale="normalized", horizon=1.0, topology=topology, **OPTIONS)
     B, n = 2, 4
     venv = PlatoonSB3VecEnv(num_platoons=B, config=cfg)
+    assert venv.observation_space.shape == (len(obs_fields(cfg)),)
     venv.seed(SEED)
     obs = venv.reset()
     refs = [PlatoonParallelEnv(cfg) for _ in range(B)]
-    ref_obs = [e.reset(seed=SEED + b)[0] for b, e in enumerate(refs)]
+    resets = [e.reset(seed=SEED + b) for b, e in enumerate(refs)]
+    ref_obs = [o for o, _ in resets]
     agents = refs[0].possible_agents
     flat = lambda per: np.stack([o[ag] for o in per for ag in agents])  # noqa: E731
+
+    def same_infos(got: dict[str, Any], ref: dict[str, Any]) -> bool:
+        g, r = _info_part(got), _info_part(ref)
+        return set(g) == set(INFO_KEYS) and set(g) == set(r) and all(
+            np.array_equal(g[k], r[k]) for k in INFO_KEYS)
+
+    assert obs.shape == (B * n, len(obs_fields(cfg)))
     assert np.array_equal(obs, flat(ref_obs))
+    for b, (_, ri) in enumerate(resets):
+        assert all(same_infos(venv.reset_infos[b * n + i], ri[ag]) for i, ag in enumerate(agents))
     rng = np.random.default_rng(3)
+    ends = 0
     for _ in range(3 * cfg.n_steps):
         a = rng.uniform(-1, 1, (B * n, 1)).astype(np.float32)
         obs, rew, dones, infos = venv.step(a)
         for b, e in enumerate(refs):
-            o, r, te, tr, _ = e.step({ag: a[b * n + i] for i, ag in enumerate(agents)})
+            o, r, te, tr, ri = e.step({ag: a[b * n + i] for i, ag in enumerate(agents)})
             assert np.array_equal(rew[b * n:(b + 1) * n], [r[ag] for ag in agents])
+            for i, ag in enumerate(agents):
+                assert same_infos(infos[b * n + i], ri[ag])
             if te[agents[0]] or tr[agents[0]]:
+                ends += 1
                 for i, ag in enumerate(agents):
                     assert np.array_equal(infos[b * n + i]["terminal_observation"], o[ag])
-                o, _ = e.reset()
+                o, ri = e.reset()
+                for i, ag in enumerate(agents):
+                    assert same_infos(venv.reset_infos[b * n + i], ri[ag])
             ref_obs[b] = o
         assert np.array_equal(obs, flat(ref_obs))
+    assert ends == 3 * B
+
+
+def test_sb3_vec_env_infos_unchanged_with_perfect_information() -> None:
+    """No information key anywhere in the SB3 VecEnv's infos by default: empty per-step
+    infos, the PI components at an episode end, three keys in reset_infos."""
+    pytest.importorskip("stable_baselines3")
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
+
+    cfg = _cfg(action_scale="normalized", horizon=0.3)
+    venv = PlatoonSB3VecEnv(num_platoons=2, config=cfg)
+    venv.reset()
+    assert all(set(r) == {"platoon", "vehicle", "shaping_offset"} for r in venv.reset_infos)
+    for k in range(cfg.n_steps):
+        _, _, dones, infos = venv.step(np.zeros((8, 1), np.float32))
+        assert dones.all() == (k == cfg.n_steps - 1)
+        if not dones.any():
+            assert infos == [{}] * 8
+    assert all(not set(INFO_KEYS) & set(i) and "pi" in i for i in infos)

@@ -8,13 +8,17 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("baselines")
 
-from platoon_env import cli  # noqa: E402
-from platoon_env.rl import training  # noqa: E402
+from platoon_env import PlatoonParallelEnv, cli  # noqa: E402
+from platoon_env.agent import load_agent  # noqa: E402
+from platoon_env.information import obs_dim  # noqa: E402
+from platoon_env.policy import rollout  # noqa: E402
+from platoon_env.rl import load_policy, training  # noqa: E402
 
 TINY = ["--steps", "3200", "--platoons", "8", "--eval-freq", "0", "--checkpoint-freq", "1600",
         "--eval-seeds", "0:2", "--residual", "none", "--hp", "batch_size=800", "--no-progress"]
@@ -83,3 +87,44 @@ def test_importing_the_clis_does_not_import_torch() -> None:
             "bad = [m for m in ('torch', 'stable_baselines3') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize(("options", "topology", "width"), [
+    # a scenario of the library with information options, the recipe's defaults
+    # (residual on lq_hold, plain observation): 16 inputs
+    (["--scenario", "leader_braking_plf"], "predecessor_leader", 16),
+    # a topology set on a scenario, plain PPO with the V2V plan: 16 + 3 inputs
+    (["--set", 'topology="two_predecessor"', "--residual", "none", "--observation", "v2v"],
+     "two_predecessor", 19),
+])
+def test_train_under_a_topology_gives_an_agent_that_loads_and_acts(
+        tmp_path, options, topology, width) -> None:  # type: ignore[no-untyped-def]
+    """The training command under an information topology: the actor takes the
+    topology's fields, the bundle records the topology, and the agent (SB3 and its numpy
+    export) plays the scenario; its actions depend on the topology's 4 fields."""
+    run = tmp_path / "run"
+    tiny = [a for a in TINY if a not in ("--residual", "none")]
+    assert cli.main(["train", "--out", str(run), *tiny, *options]) == 0
+    meta = json.loads((run / "model.json").read_text())
+    assert meta["agent"]["topology"] == topology
+    assert meta["scenario_config"]["topology"] == topology
+    tc = training.TrainConfig.from_dict(meta["train_config"])
+    cfg = tc.scenario_config()
+    assert cfg.topology == topology and obs_dim(cfg) == 16
+    policy = load_policy(run / "model.zip", config=cfg)
+    assert policy.model.observation_space.shape == (width,) == (policy.agent.obs_dim,)
+    r = rollout(cfg, policy, seed=3)
+    assert r.u.shape == (cfg.n_steps, 5) and np.isfinite(r.pi).all()
+    # the numpy export acts as the SB3 agent does
+    assert cli.main(["export", str(run / "model.zip"), "--check", "200"]) == 0
+    numpy_agent = load_agent(run / "model.zip", config=cfg)
+    env = PlatoonParallelEnv(cfg)
+    obs, _ = env.reset(seed=3)
+    o = np.stack([obs[a] for a in env.possible_agents])[None]
+    u = policy.inputs_batch(o)
+    np.testing.assert_allclose(numpy_agent.inputs_batch(o), u, atol=1e-5)
+    # the topology's fields (12..15) are inputs of the actor
+    feats = policy.io(cfg).features(o).reshape(4, -1)
+    moved = feats.copy()
+    moved[:, 12:16] += 5.0
+    assert not np.allclose(policy.actions(moved), policy.actions(feats))
