@@ -13,7 +13,8 @@ pytest.importorskip("baselines")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from baselines import make_baseline  # noqa: E402
-from platoon_env import make_config  # noqa: E402
+from platoon_env import PlatoonParallelEnv, make_config  # noqa: E402
+from platoon_env.information import obs_fields  # noqa: E402
 from platoon_env.policy import rollout  # noqa: E402
 from platoon_env.rl import BestResponseEnv, BRSpec  # noqa: E402
 from platoon_env.rl.best_response import BRJointPolicy, evaluate_best_response  # noqa: E402
@@ -80,15 +81,17 @@ def test_predecessor_effect_is_the_plan_effect_on_the_terminal_state() -> None:
     assert np.all(P[-1] == 0)
 
 
-@pytest.mark.parametrize(("baseline", "spec"), [
-    ("paper_nash", BRSpec(3.0, "strategy", 0.5)),
+@pytest.mark.parametrize(("baseline", "spec", "topology"), [
+    ("paper_nash", BRSpec(3.0, "strategy", 0.5), "predecessor"),
     # a closed-loop baseline's own action reacts to the deviation in the Gymnasium env
     # but replays its path in the batched one: compare a plain learner there
-    ("linear", BRSpec(3.0, "plain", None)),
+    ("linear", BRSpec(3.0, "plain", None), "predecessor"),
+    # under a topology the learner sees the env's 16 fields, then u_base and P_i
+    ("paper_nash", BRSpec(3.0, "strategy", 0.5), "two_predecessor"),
 ])
-def test_batched_best_response_env_matches_the_gymnasium_one(baseline: str, spec: BRSpec
-                                                             ) -> None:
-    cfg = make_config("paper_random")
+def test_batched_best_response_env_matches_the_gymnasium_one(baseline: str, spec: BRSpec,
+                                                             topology: str) -> None:
+    cfg = make_config("paper_random", topology=topology)
     seeds = [41, 42, 43]
     # the pool: an open-loop plan's input table (paper_nash) or a rollout (linear)
     x0, u = baseline_pool(cfg, baseline, seeds)
@@ -102,6 +105,12 @@ def test_batched_best_response_env_matches_the_gymnasium_one(baseline: str, spec
     gym_env = BestResponseEnv(cfg, vehicle=3, baseline=baseline, spec=spec)
     gym_obs = gym_env.reset(seed=seeds[vec.entries[0]])[0]
     np.testing.assert_allclose(obs[0], gym_obs, rtol=1e-5, atol=1e-6)
+    D = len(obs_fields(cfg))
+    assert obs.shape == (3, vec.learner_spec.obs_dim) == (3, D + spec.obs_dim - 12)
+    assert gym_env.observation_space.shape == vec.observation_space.shape == (obs.shape[1],)
+    par = PlatoonParallelEnv(cfg.replace(reward_mode="terminal", action_scale="absolute"))
+    np.testing.assert_array_equal(gym_obs[:D], par.reset(seed=seeds[vec.entries[0]])[0][
+        "vehicle_3"])
     rng = np.random.default_rng(3)
     acts = rng.uniform(-1, 1, (cfg.n_steps, 3, 1))
     ret_vec = np.zeros(3)
