@@ -29,7 +29,7 @@ def test_terminal_form_two_solvers_agree() -> None:
     sol = solve_collision_nash(cfg)
     g = make_game(cfg, "terminal", "absolute", None, 0, None)
     warm = solve_collision_nash(cfg, mode="off").u
-    u, res, _, _ = jacobi(g, warm, 1e-10, 100)
+    u, res, _, _, _ = jacobi(g, warm, 1e-10, 100)
     assert np.max(res) < 1e-9
     np.testing.assert_allclose(u, sol.u, atol=1e-8)
 

@@ -71,3 +71,37 @@ def test_terminal_short_horizon_singular_gramian(K: int) -> None:
     assert br.cost == pytest.approx(best, rel=1e-9, abs=1e-12)
     u = G @ br.lam / dt
     assert J(u) == pytest.approx(br.cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("e_free0,omega,mu,tau", [
+    (998.0, 5.0, 5.0, 0.5),  # vehicles 1000 m apart (issue 13): beta* = 2e-13
+    (1.0, 5000.0, 1e12, 100.0),  # stiff weights (issue 13): beta* = 1e-12, beta_max = 1e14
+    (1e5, 5.0, 5.0, 0.5),  # 100 km: beta* ~ 1e-21
+])
+def test_terminal_root_below_the_first_grid_point(
+    e_free0: float, omega: float, mu: float, tau: float
+) -> None:
+    """Far from the bump (or with a huge mu) the secular equation's only root beta* =
+    mu f(e) lies far below the first point of the grid on [0, first pole]; it was missed
+    ("no stationary point found"). It is the global minimum of the reduced h(e), found
+    here independently by BFGS from the quadratic game's answer."""
+    Ad, Bd = zoh(tau, 0.1)
+    G = reachability(Ad, Bd, 100)
+    W = G.T @ G / 0.1
+    e_free = np.array([e_free0, 0.0, 0.0])
+    eps, sh = 0.1, 1.0
+    br = terminal_best_response(W, e_free, omega, mu, eps, sh)
+    e_lq = np.linalg.solve(np.eye(3) + omega * W, e_free)
+    ref = scipy.optimize.minimize(_h, e_lq, args=(W, e_free, omega, mu, eps, sh),
+                                  method="BFGS", options={"gtol": 1e-12 * (1 + e_free0)})
+    assert br.cost == pytest.approx(ref.fun, rel=1e-10)
+    np.testing.assert_allclose(br.e, ref.x, rtol=1e-6, atol=1e-9 * (1 + e_free0))
+    assert br.min_curvature > 0
+    # the answer is stationary: grad h = 0, written out independently, to round-off
+    # relative to its terms
+    z = br.e + np.array([sh, 0.0, 0.0])
+    grad_c = -2.0 * mu * z / (mu * z @ z + eps) ** 2
+    effort = 2.0 * np.linalg.solve(W, br.e - e_free)
+    grad_h = effort + 2.0 * omega * br.e + grad_c
+    assert np.max(np.abs(grad_h)) <= 1e-9 * (1.0 + np.max(np.abs(effort)))
+    assert br.cost == pytest.approx(_h(br.e, W, e_free, omega, mu, eps, sh), rel=1e-10)

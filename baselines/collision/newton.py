@@ -37,17 +37,20 @@ from baselines.collision.game import (
     CollisionNashError,
     error_trajectory,
     integrate,
+    within_tolerance,
 )
 from platoon_env import game
 
 __all__ = [
     "VehicleBatch",
     "adjoint_gradient",
+    "adjoint_terms",
     "batch_cost",
     "batch_for",
     "jacobi",
     "newton_best_response",
     "predecessor_batch",
+    "residual_and_scale",
     "riccati",
     "rollout_errors",
     "state_cost_derivatives",
@@ -123,9 +126,10 @@ def state_cost_derivatives(b: VehicleBatch, y: F64) -> tuple[F64, F64]:
     return q, Q
 
 
-def adjoint_gradient(b: VehicleBatch, u: F64, q: F64) -> F64:
-    """dJ/du (B, K) by the adjoint recursion lambda_K = q_K,
-    lambda_k = q_k + Ad^T lambda_{k+1};  dJ/du_k = 2 dt (u_k - a_k) - Bd . lambda_{k+1}."""
+def adjoint_terms(b: VehicleBatch, u: F64, q: F64) -> tuple[F64, F64]:
+    """The two terms of dJ/du_k = 2 dt (u_k - a_k) - Bd . lambda_{k+1}, each (B, K): the
+    effort term 2 dt (u_k - a_k) and the costate term Bd . lambda_{k+1}, by the adjoint
+    recursion lambda_K = q_K, lambda_k = q_k + Ad^T lambda_{k+1}."""
     K = u.shape[1]
     lam = np.empty((K + 1, u.shape[0], 3, 1))  # time-major
     lam[K, :, :, 0] = q[:, K]
@@ -133,9 +137,30 @@ def adjoint_gradient(b: VehicleBatch, u: F64, q: F64) -> F64:
     qq = np.ascontiguousarray(np.swapaxes(q, 0, 1)[..., None])
     for k in range(K - 1, 0, -1):
         np.add(AdT @ lam[k + 1], qq[k], out=lam[k])
-    return np.asarray(
-        2.0 * b.dt * (u - b.a) - np.einsum("bi,kbi->bk", b.Bd, lam[1:, :, :, 0])
-    )
+    return 2.0 * b.dt * (u - b.a), np.einsum("bi,kbi->bk", b.Bd, lam[1:, :, :, 0])
+
+
+def adjoint_gradient(b: VehicleBatch, u: F64, q: F64) -> F64:
+    """dJ/du (B, K) = 2 dt (u_k - a_k) - Bd . lambda_{k+1} (:func:`adjoint_terms`)."""
+    effort, costate = adjoint_terms(b, u, q)
+    return np.asarray(effort - costate)
+
+
+def residual_and_scale(b: VehicleBatch, u: F64, q: F64) -> tuple[F64, F64, F64]:
+    """First-order residual, its scale and the gradient, each problem (B,) and (B, K):
+
+    residual = max_k |dJ/du_k| / (2 dt),
+    scale S = max_k max(|2 dt (u_k - a_k)|, |Bd . lambda_{k+1}|) / (2 dt)   [m/s^2],
+
+    S being the size of the two terms whose difference is the gradient (the costate
+    carries omega |y_K| and the mu-terms of rho_k grad c): converged when residual
+    <= tol (1 + S) (:func:`baselines.collision.game.within_tolerance`)."""
+    effort, costate = adjoint_terms(b, u, q)
+    grad = np.asarray(effort - costate)
+    two_dt = 2.0 * b.dt
+    res = np.max(np.abs(grad), axis=1) / two_dt
+    scale = np.maximum(np.max(np.abs(effort), axis=1), np.max(np.abs(costate), axis=1)) / two_dt
+    return res, scale, grad
 
 
 def riccati(
@@ -200,7 +225,12 @@ def _direction(
     b: VehicleBatch, u: F64, q: F64, Q: F64, reg: F64
 ) -> tuple[F64, F64, F64, F64]:
     """Levenberg-Marquardt Newton direction: raise reg per problem until every pivot
-    is positive. Returns (du, dy, reg, min pivot / 2 dt)."""
+    is positive (pivot > 1e-10 * 2 dt). Returns (du, dy, reg, min pivot / 2 dt).
+
+    Raises:
+        CollisionNashError: when reg exceeds 1e12 times the Hessian's scale
+            2 dt + max_k |Bd^T V_k Bd| (relative, so stiff weights mu, omega do not
+            trip it)."""
     two_dt = 2.0 * b.dt
     reg = reg.copy()
     while True:
@@ -209,8 +239,10 @@ def _direction(
         bad = piv <= 1e-10 * two_dt
         if not bad.any():
             break
+        # the Hessian's scale: 2 dt plus the largest state-cost pivot Bd^T V_k Bd
+        hess = two_dt + np.max(np.abs(Quu - (two_dt + reg)[:, None]), axis=1)
         reg[bad] = np.maximum(1e-3 * two_dt, 10.0 * reg[bad])
-        if np.max(reg) > 1e12:
+        if np.any(reg > 1e12 * hess):
             raise CollisionNashError("Newton: regularisation diverged (Hessian unbounded?)")
     du, dy = _forward(b, kff, Kfb)
     return du, dy, reg, piv / two_dt
@@ -247,19 +279,19 @@ def _line_search(
 
 def newton_best_response(
     b: VehicleBatch, u0: F64, tol: float, max_iter: int
-) -> tuple[F64, F64, F64, int]:
-    """Newton on B fixed single-vehicle problems: (u, residual, curvature, iterations)."""
+) -> tuple[F64, F64, F64, F64, int]:
+    """Newton on B fixed single-vehicle problems until every residual <= tol (1 + S)
+    (:func:`residual_and_scale`): (u, residual, scale S, curvature, iterations)."""
     u = u0.copy()
     reg = np.zeros(u.shape[0])
     two_dt = 2.0 * b.dt
     for it in range(max_iter + 1):
         y = rollout_errors(b, u)
         q, Q = state_cost_derivatives(b, y)
-        grad = adjoint_gradient(b, u, q)
-        res = np.max(np.abs(grad), axis=1) / two_dt
-        if np.all(res <= tol) or it == max_iter:
+        res, scale, grad = residual_and_scale(b, u, q)
+        if np.all(within_tolerance(res, scale, tol)) or it == max_iter:
             _, _, Quu = riccati(b, u, q, Q, np.zeros(u.shape[0]))
-            return u, res, np.min(Quu, axis=1) / two_dt, it
+            return u, res, scale, np.min(Quu, axis=1) / two_dt, it
         du, dy, reg, _ = _direction(b, u, q, Q, reg)
         u, reg = _line_search(b, u, y, grad, du, dy, reg)
     raise AssertionError("unreachable")
@@ -287,17 +319,17 @@ def vehicle_batch(g: CollisionGame, i: int, u: F64, X: F64, n_rep: int) -> Vehic
 
 def jacobi(
     g: CollisionGame, u: F64, tol: float, max_iter: int, first: int = 1
-) -> tuple[F64, F64, NDArray[np.int64], int]:
+) -> tuple[F64, F64, F64, NDArray[np.int64], int]:
     """Block-Jacobi Newton on the triangular system of first-order conditions: every
-    vehicle takes a Newton step against its predecessor's current inputs.
+    vehicle takes a Newton step against its predecessor's current inputs, until every
+    residual <= tol (1 + S) (:func:`residual_and_scale`).
 
-    Vehicles < ``first`` are held fixed. Returns (u, residual (N,), per-vehicle
-    iteration counts, outer iterations).
+    Vehicles < ``first`` are held fixed. Returns (u, residual (N,), scale S (N,),
+    per-vehicle iteration counts, outer iterations).
     """
     u = u.copy()
     reg = np.zeros(g.n)
     iters = np.zeros(g.n, dtype=np.int64)
-    two_dt = 2.0 * g.dt
     frozen = np.arange(1, g.n + 1) < first
     for it in range(max_iter + 1):
         X = integrate(g, u)
@@ -305,11 +337,10 @@ def jacobi(
         y = error_trajectory(g, X)
         q, Q = state_cost_derivatives(b, y)
         uT = u.T.copy()
-        grad = adjoint_gradient(b, uT, q)
-        res = np.max(np.abs(grad), axis=1) / two_dt
-        active = (res > tol) & ~frozen
+        res, scale, grad = residual_and_scale(b, uT, q)
+        active = ~within_tolerance(res, scale, tol) & ~frozen
         if not active.any() or it == max_iter:
-            return u, res, iters, it
+            return u, res, scale, iters, it
         iters += active
         du, dy, reg, _ = _direction(b, uT, q, Q, reg)
         unew, reg = _line_search(b, uT, y, grad, du, dy, reg)

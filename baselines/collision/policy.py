@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from baselines.base import PlanPolicy
 from baselines.collision.game import F64
@@ -73,8 +74,16 @@ class CollisionNash(PlanPolicy):
             continue the previous local equilibrium unless ``resolve_global``).
         safe: play the collision-free equilibrium of :func:`solve_safe_nash` (the same
             PI with each follower's hard constraint gap >= r_i) instead.
-        tol: first-order residual tolerance [m/s^2].
+        tol: relative tolerance of the first-order residual (residual_i <= tol (1 + S_i),
+            :func:`~baselines.collision.solve.solve_collision_nash`).
         resolve_every, precise: see :class:`baselines.base.BaselinePolicy`.
+
+    **Action box.** The equilibrium is that of the game without the action box (as for
+    ``nash_discrete_terminal_ca`` and every other planning baseline): inputs beyond
+    ``u_max`` are sent as planned and the env clips them and flags them in
+    ``info["clipped"]`` (``steps_outside_box`` counts them in the plan made at reset);
+    the realised PI then differs from ``predicted_pi()``. The ``safe`` variant instead
+    makes the box a constraint of every player's best response.
 
     After ``reset``: ``solutions`` (every solve of the episode, with its convergence
     report and run time) and ``solution`` (the one made at reset).
@@ -151,6 +160,15 @@ class CollisionNash(PlanPolicy):
     def solve_time(self) -> float:
         """Total solver wall time of the episode so far [s]."""
         return float(sum(s.wall_time for s in self.solutions))
+
+    @property
+    def steps_outside_box(self) -> NDArray[np.int64]:
+        """(N,) steps of the plan made at reset with |u_{i,k}| > u_max, which the env
+        clips (and flags in ``info["clipped"]``) as it does for every baseline: the
+        equilibrium solved is that of the game without the box (see
+        :attr:`~baselines.collision.solve.CollisionNashSolution.steps_outside_box`)."""
+        u = self.solution.u
+        return np.asarray(np.sum(np.abs(u) > self.config.u_max, axis=0), dtype=np.int64)
 
     @property
     def max_residual(self) -> float:

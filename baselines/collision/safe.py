@@ -12,7 +12,16 @@ from numpy.typing import NDArray
 
 from baselines.collision.certificates import constrained_best_response
 from baselines.collision.convolution import convolution_problem
-from baselines.collision.game import F64, CollisionNashError, Effort, Mode, integrate, make_game
+from baselines.collision.game import (
+    F64,
+    CollisionNashError,
+    Effort,
+    Mode,
+    absolute,
+    integrate,
+    make_game,
+    within_tolerance,
+)
 from baselines.collision.newton import (
     batch_cost,
     newton_best_response,
@@ -41,7 +50,8 @@ class SafeNashSolution:
         u, u_leader, trajectory, pi, pi_parts, mode, effort, dt, wall_time: as in
             :class:`CollisionNashSolution`.
         constrained: (N,) True where vehicle i's unconstrained best response collided
-            and it plays its best collision-free response instead.
+            or left the action box |u| <= u_max, and it plays its best response within
+            both constraints instead.
         lower_bound: (N,) lower bound on J_i over i's collision-free responses: for a
             constrained vehicle the rigorous dual bound (terminal form: Lagrangian dual;
             running form: QP dual, looser); for an unconstrained one J_i itself (the
@@ -95,8 +105,9 @@ def solve_safe_nash(
 
     Vehicle i's constraint involves only x_{i-1} and x_i, so the generalised Nash
     equilibrium is again one forward sweep: vehicle i plays its unconstrained best
-    response when that is collision-free (then it is also the constrained one), else
-    its best collision-free response (SLSQP on the K inputs from several starts, with
+    response when that is collision-free and inside the action box (then it is also the
+    constrained one), else its best collision-free response within the box (SLSQP on
+    the K inputs from several starts, with
     the Lagrangian / QP dual lower bound of :func:`collision_free_bound`; for the
     terminal form the bound has closed the gap in every case measured, which certifies
     global optimality). Arguments as :func:`solve_collision_nash`; ``margin`` [m] is
@@ -126,9 +137,10 @@ def solve_safe_nash(
             ut, _ = vehicle_terminal_response(g, i, u, X, 1.0, mode_ != "off")
             if mode_ == "running":
                 b = vehicle_batch(g, i, u, X, 2)
-                U, res, _, _ = newton_best_response(b, np.array([u[:, i - 1], ut]), tol, 200)
+                U, res, scale, _, _ = newton_best_response(
+                    b, np.array([u[:, i - 1], ut]), tol, 200)
                 J = batch_cost(b, rollout_errors(b, U), U)
-                j = int(np.argmin(np.where(res <= tol, J, np.inf)))
+                j = int(np.argmin(np.where(within_tolerance(res, scale, tol), J, np.inf)))
                 ut = U[j]
             u[:, i - 1] = ut
             full[:, i] = ut
@@ -137,7 +149,7 @@ def solve_safe_nash(
         d_i = float(config.spacing[i - 1])  # type: ignore[index]
         gap = prob.y(u[:, i - 1])[1:, 0] + d_i
         lower[i - 1] = prob.cost_grad(u[:, i - 1])[0]
-        if np.all(gap >= r_i + margin):
+        if np.all(gap >= r_i + margin) and np.max(np.abs(u[:, i - 1])) <= config.u_max:
             continue
         cbr = constrained_best_response(config, i, X, full, mode=mode_, effort=effort_,
                                          starts=[u[:, i - 1]], margin=margin)
@@ -158,7 +170,8 @@ def solve_safe_nash(
         res_all = stationarity_residuals(g, u)[0]
         kkt = np.where(constrained, kkt, res_all)
     return SafeNashSolution(
-        u=u, u_leader=g.u_leader.copy(), trajectory=X, pi=parts["total"], pi_parts=parts,
+        u=u, u_leader=g.u_leader.copy(), trajectory=absolute(g, X), pi=parts["total"],
+        pi_parts=parts,
         constrained=constrained, lower_bound=lower, kkt_residual=kkt, unconstrained=free,
         mode=mode_, effort=effort_, dt=g.dt, wall_time=time.perf_counter() - t_start,
     )

@@ -18,6 +18,11 @@ local minimum.
 
 The first-order residual reported is ``max_k |dJ_i/du_{i,k}| / (2 dt)`` [m/s^2], the
 violation of the stationarity equation u_i = a_i + (1/(2dt)) (...) in control units.
+Every convergence test is relative to the size of the terms the residual is formed
+from, ``residual_i <= tol (1 + S_i)`` with
+``S_i = max_k max(|u_{i,k} - a_{i,k}|, |Bd_i . lambda_i(k+1)| / (2 dt))``
+(:func:`baselines.collision.game.within_tolerance`), so that far-apart vehicles and
+stiff weights, whose terms are large, are judged by the same relative round-off.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from baselines.collision.certificates import collision_free_start
 from baselines.collision.game import (
@@ -35,16 +41,18 @@ from baselines.collision.game import (
     Effort,
     Mode,
     VehicleReport,
+    absolute,
     error_trajectory,
     integrate,
     make_game,
+    within_tolerance,
 )
 from baselines.collision.newton import (
-    adjoint_gradient,
     batch_cost,
     jacobi,
     newton_best_response,
     predecessor_batch,
+    residual_and_scale,
     riccati,
     rollout_errors,
     state_cost_derivatives,
@@ -79,6 +87,13 @@ class CollisionNashSolution:
         iterations: outer iterations (running: block-Jacobi Newton iterations, all
             vehicles together; terminal/off: 1 sweep).
         wall_time: seconds.
+        steps_outside_box: (N,) number of steps k with |u_{i,k}| > ``config.u_max``.
+            The equilibrium is that of the game without the action box (the paper's
+            game); where it leaves the box, an env clips those inputs, as it does every
+            baseline's, and flags them in ``info["clipped"]``, so the realised PI
+            differs from ``pi``. (The equilibrium *with* the box as a constraint of
+            each player is another object: a box-constrained best response is not the
+            unconstrained one clipped.)
     """
 
     u: F64
@@ -92,6 +107,8 @@ class CollisionNashSolution:
     iterations: int
     wall_time: float
     dt: float = field(default=0.0)
+    steps_outside_box: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def residual(self) -> float:
@@ -120,9 +137,9 @@ def _global_sweep(
         # the other side of the bump: the best quadratic plan that never collides
         starts.append(collision_free_start(g.config, i, X, full, g.mode, g.effort))
         b = vehicle_batch(g, i, u, X, len(starts))
-        U, res, curv, _ = newton_best_response(b, np.array(starts), tol, max_iter)
+        U, res, res_scale, curv, _ = newton_best_response(b, np.array(starts), tol, max_iter)
         J = batch_cost(b, rollout_errors(b, U), U)
-        ok = (res <= tol) & (curv > 0)
+        ok = within_tolerance(res, res_scale, tol) & (curv > 0)
         if not ok[0]:
             ok[0] = True  # the current iterate always competes
         costs = np.where(ok, J, np.inf)
@@ -138,21 +155,23 @@ def _global_sweep(
             u = u.copy()
             u[:, i - 1] = U[best]
             if i < g.n:
-                u, _, _, _ = jacobi(g, u, tol, max_iter, first=i + 1)
+                u, _, _, _, _ = jacobi(g, u, tol, max_iter, first=i + 1)
     return u, found
 
 
-def stationarity_residuals(g: CollisionGame, u: F64) -> tuple[F64, F64, F64]:
+def stationarity_residuals(g: CollisionGame, u: F64) -> tuple[F64, F64, F64, F64]:
     """At followers' inputs u (K, N): the first-order residual
-    max_k |dJ_i/du_{i,k}| / (2 dt) (N,) [m/s^2], the gradient inf-norm (N,) and the
+    max_k |dJ_i/du_{i,k}| / (2 dt) (N,) [m/s^2], its scale S_i (N,) [m/s^2]
+    (:attr:`VehicleReport.residual_scale`), the gradient inf-norm (N,) and the
     smallest unregularised Riccati pivot / 2 dt (N,) (> 0: a strict local minimum)."""
     X = integrate(g, u)
     b = predecessor_batch(g, u, X)
     q, Q = state_cost_derivatives(b, error_trajectory(g, X))
     uT = u.T.copy()
-    gi = np.max(np.abs(adjoint_gradient(b, uT, q)), axis=1)
+    res, scale, grad = residual_and_scale(b, uT, q)
+    gi = np.max(np.abs(grad), axis=1)
     _, _, Quu = riccati(b, uT, q, Q, np.zeros(g.n))
-    return gi / (2.0 * g.dt), gi, np.min(Quu, axis=1) / (2.0 * g.dt)
+    return res, scale, gi, np.min(Quu, axis=1) / (2.0 * g.dt)
 
 
 def solve_collision_nash(
@@ -186,16 +205,23 @@ def solve_collision_nash(
         warm_start: (K - k0, N) initial inputs of the running-form Newton; default the
             quadratic game's equilibrium.
         global_search: running form: multi-start forward sweep (module docstring).
-        tol: first-order residual tolerance [m/s^2].
+        tol: relative tolerance of the first-order residual: vehicle i has converged
+            when residual_i <= tol (1 + S_i), S_i [m/s^2] the size of the terms forming
+            it (:attr:`VehicleReport.residual_scale`,
+            :func:`baselines.collision.game.within_tolerance`); the Newton iterations
+            stop on the same test.
         max_iter: Newton iteration limit.
 
     Returns:
-        :class:`CollisionNashSolution`.
+        :class:`CollisionNashSolution`. The action box ``u_max`` is not part of the
+        game solved: an equilibrium that leaves it is returned, with
+        ``steps_outside_box`` counting the steps (the env clips them, as for every
+        other baseline).
 
     Raises:
-        CollisionNashError: when the residual does not reach ``tol`` (the message and
-            ``.report`` give the per-vehicle residuals), when a best response is not a
-            strict local minimum, or when an input leaves the action box ``u_max``.
+        CollisionNashError: when the residual does not reach its tolerance (the message
+            and ``.report`` give the per-vehicle residuals), or when a best response is
+            not a strict local minimum.
     """
     t_start = time.perf_counter()
     mode_ = config.collision_avoidance if mode is None else mode
@@ -213,14 +239,14 @@ def solve_collision_nash(
             warm_start, dtype=float)
         if u.shape != (g.K, g.n):
             raise ValueError(f"warm_start must have shape ({g.K}, {g.n}), got {u.shape}")
-        u, _, it_v, outer = jacobi(g, u, tol, max_iter)
+        u, _, _, it_v, outer = jacobi(g, u, tol, max_iter)
         counts = [int(c) for c in it_v]
         candidates = [()] * g.n
         if global_search:
             u, found = _global_sweep(g, u, tol, max_iter)
             for i, costs in found:
                 candidates[i - 1] = costs
-    res, gi, curv_run = stationarity_residuals(g, u)
+    res, scale, gi, curv_run = stationarity_residuals(g, u)
     reports = []
     for i in range(g.n):
         if mode_ in ("off", "terminal"):
@@ -231,30 +257,29 @@ def solve_collision_nash(
         gap = cands[1] - cands[0] if len(cands) > 1 else float("inf")
         reports.append(VehicleReport(
             vehicle=i + 1, iterations=counts[i], residual=float(res[i]),
-            gradient_inf=float(gi[i]), min_curvature=float(curv),
+            residual_scale=float(scale[i]), gradient_inf=float(gi[i]), min_curvature=float(curv),
             n_stationary=len(candidates[i]) if candidates[i] else 1,
             candidate_costs=cands, cost_gap=float(gap),
             max_abs_u=float(np.max(np.abs(u[:, i]))),
         ))
-    bad = [r for r in reports if not r.residual <= tol or not r.min_curvature > 0]
+    bad = [r for r in reports if not within_tolerance(r.residual, r.residual_scale, tol)
+           or not r.min_curvature > 0]
     if bad:
-        worst = max(bad, key=lambda r: r.residual)
+        worst = max(bad, key=lambda r: r.residual / (1.0 + r.residual_scale))
         raise CollisionNashError(
             f"collision Nash ({mode_}, {effort_}) did not converge: vehicle "
-            f"{worst.vehicle} residual {worst.residual:.3e} > tol {tol:.1e} or curvature "
+            f"{worst.vehicle} residual {worst.residual:.3e} > tol (1 + S) = "
+            f"{tol:.1e} (1 + {worst.residual_scale:.3g}) or curvature "
             f"{worst.min_curvature:.3e} <= 0 after {outer} iterations", reports,
-        )
-    if np.max(np.abs(u)) > config.u_max:
-        raise CollisionNashError(
-            f"equilibrium input {np.max(np.abs(u)):.3g} m/s^2 leaves the action box "
-            f"u_max = {config.u_max}", reports,
         )
     X = integrate(g, u)
     parts = pi_of_controls(config, X, u, g.u_leader, mode_, effort_)
     return CollisionNashSolution(
-        u=u, u_leader=g.u_leader.copy(), trajectory=X, pi=parts["total"], pi_parts=parts,
+        u=u, u_leader=g.u_leader.copy(), trajectory=absolute(g, X), pi=parts["total"],
+        pi_parts=parts,
         reports=tuple(reports), mode=mode_, effort=effort_, iterations=outer,
         wall_time=time.perf_counter() - t_start, dt=g.dt,
+        steps_outside_box=np.sum(np.abs(u) > config.u_max, axis=0),
     )
 
 

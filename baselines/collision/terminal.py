@@ -29,7 +29,10 @@ So the stationary points are exactly the roots of the scalar *secular equation*
 
 (W = V diag(lambda_j) V^T, z = V^T (e_free + s + omega W s)), which has poles at
 beta = omega + 1/lambda_j and lies in a bounded interval: :func:`terminal_best_response`
-brackets *all* its roots (plus the "hard case" z_j = 0), polishes each with Newton on
+brackets *all* its roots (plus the "hard case" z_j = 0) on a grid of each interval
+between poles, closed by the regular ends 0 and beta_max where g(0) < 0 <= g(beta_max)
+(far from the bump, or with a large mu, the only root beta* ~ mu / (mu |e+s|^2)^2 lies
+below the grid's first point: 2e-13 for vehicles 1000 m apart), polishes each with Newton on
 F (analytic Jacobian), checks the second-order condition on the reduced Hessian
 ``I + W^{1/2} nabla^2 phi W^{1/2} / 2`` and returns the stationary point of lowest cost
 ``J = lambda^T W lambda + omega |e|^2 + c(e)``: the certified global best response.
@@ -43,7 +46,7 @@ from typing import cast
 import numpy as np
 import scipy.optimize
 
-from baselines.collision.game import F64, CollisionGame, CollisionNashError
+from baselines.collision.game import F64, CollisionGame, CollisionNashError, within_tolerance
 from platoon_env import game
 
 __all__ = [
@@ -127,11 +130,23 @@ def _secular_roots(
             continue
         b = lo + (hi - lo) * t[1:-1]
         gv = g(b)
-        # sign changes of g on the grid
-        idx = np.flatnonzero(np.sign(gv[:-1]) * np.sign(gv[1:]) < 0)
+        # sign changes of g on the grid, closed by the ends 0 and beta_max where those
+        # bound the interval: g is regular there (poles are not grid ends), with
+        # g(0) < 0 <= g(beta_max), so a root between an end and its nearest grid point
+        # (beta* ~ mu / (mu |e+s|^2)^2, far below the grid's first point when the
+        # vehicles are far apart or mu is large) is bracketed too
+        bb, gb = b, gv
+        if lo == edges[0]:
+            bb, gb = np.concatenate([[lo], bb]), np.concatenate([g(np.array([lo])), gb])
+        if hi == edges[-1]:
+            bb, gb = np.concatenate([bb, [hi]]), np.concatenate([gb, g(np.array([hi]))])
+            if gb[-1] == 0.0:
+                roots.append(float(hi))
+        idx = np.flatnonzero(np.sign(gb[:-1]) * np.sign(gb[1:]) < 0)
         for j in idx:
-            roots.append(scipy.optimize.brentq(lambda x: float(g(np.array(x))), b[j], b[j + 1],
-                                               xtol=1e-15, rtol=1e-15, maxiter=200))
+            roots.append(scipy.optimize.brentq(lambda x: float(g(np.array(x))), bb[j],
+                                               bb[j + 1], xtol=1e-15 if bb[j] > 0.0 else 1e-300,
+                                               rtol=1e-15, maxiter=200))
         # near-tangent pairs the grid may have stepped over: refine local minima of g
         interior = np.flatnonzero((gv[1:-1] <= gv[:-2]) & (gv[1:-1] <= gv[2:]) & (gv[1:-1] > 0))
         for j in interior + 1:
@@ -183,13 +198,17 @@ def terminal_best_response(
         e_free: (3,) y_i(K) under u_i = a_i.
         omega, mu, eps: weights of the PI; ``shift`` = d_i - r_i [m].
         collision: False solves the quadratic game (e = (I + omega W)^{-1} e_free).
+        tol: relative tolerance of |F(e)|_inf at the selected root: |F| <= tol (1 + S),
+            S = max(|e|_inf, |e_free|_inf, |W lambda|_inf) [m], the size of the terms of
+            F(e) = e - e_free + W lambda (:func:`~baselines.collision.game.within_tolerance`).
 
     Returns:
         :class:`TerminalBestResponse`; the stationary points are enumerated exactly by
         the secular equation (module docstring) and each polished by Newton on F.
 
     Raises:
-        CollisionNashError: if Newton fails to reach ``tol`` on the selected root.
+        CollisionNashError: if no stationary point is found, or Newton fails to reach
+            the tolerance on the selected root.
     """
     s = np.array([shift, 0.0, 0.0])
     if collision:
@@ -210,12 +229,14 @@ def terminal_best_response(
         raise CollisionNashError("terminal best response: no stationary point found")
     found.sort(key=lambda f: f[1])
     e, cost, curv, it, res = found[0]
-    if res > tol * scale or curv < -1e-10:
-        raise CollisionNashError(
-            f"terminal best response: Newton residual {res:.3e} (tol {tol * scale:.1e}), "
-            f"curvature {curv:.3e}"
-        )
     _, _, lam, _ = _terminal_parts(e, W, e_free, omega, mu, eps, s, collision)
+    # F = e - e_free + W lam: relative to the size of its terms
+    f_scale = float(max(np.max(np.abs(e)), np.max(np.abs(e_free)), np.max(np.abs(W @ lam))))
+    if not within_tolerance(res, f_scale, tol) or curv < -1e-10:
+        raise CollisionNashError(
+            f"terminal best response: Newton residual {res:.3e} (tol (1 + S) = "
+            f"{tol:.1e} (1 + {f_scale:.3g})), curvature {curv:.3e}"
+        )
     return TerminalBestResponse(
         e, lam, cost, res, curv, tuple((f[0], f[1], f[2]) for f in found), it
     )
