@@ -94,7 +94,7 @@ def test_importing_the_clis_does_not_import_torch() -> None:
     # (residual on lq_hold, plain observation): 16 inputs
     (["--scenario", "leader_braking_plf"], "predecessor_leader", 16),
     # a topology set on a scenario, plain PPO with the V2V plan: 16 + 3 inputs
-    (["--set", 'topology="two_predecessor"', "--residual", "none", "--observation", "v2v"],
+    (["--set", "topology=two_predecessor", "--residual", "none", "--observation", "v2v"],
      "two_predecessor", 19),
 ])
 def test_train_under_a_topology_gives_an_agent_that_loads_and_acts(

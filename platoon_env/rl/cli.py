@@ -78,11 +78,16 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="algorithm (default: ppo)")
     p.add_argument("--scenario", default=None,
                    help="scenario preset, see platoon_env.scenarios.make_config "
-                        "(default: paper_random)")
+                        "(default: paper_random; with imperfect information: "
+                        "paper_random_realistic, leader_braking_realistic, "
+                        "leader_braking_plf)")
     p.add_argument("--set", dest="scenario_overrides", type=_kv, action="append", default=[],
                    metavar="FIELD=VALUE",
                    help="override a scenario config field (JSON value), repeatable, e.g. "
-                        "--set effort='\"relative\"'")
+                        "--set effort='\"relative\"'; the information options too: "
+                        "--set v2v_delay=1 --set packet_loss=0.1 --set "
+                        "'sensor_noise=[0.1,0.1,0.2]' --set topology=two_predecessor "
+                        "(docs/information.md)")
     p.add_argument("--steps", dest="total_timesteps", type=positive_int, default=None,
                    help="total SB3 timesteps, one per follower and env step "
                         "(default: the shipped setting)")
@@ -99,7 +104,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--residual-scale", type=positive_float, default=None,
                    help="range of the learned correction [m/s^2] (default: 0.5)")
     p.add_argument("--observation", choices=("plain", "v2v"), default=None,
-                   help="plain: the 12 env floats (default); v2v: plus the predecessor's "
+                   help="plain: the env floats (default; 12, or 16 under an information "
+                        "topology); v2v: plus the predecessor's "
                         "planned effect on y_i(T), sent over V2V (platoon_env.rl.agent)")
     p.add_argument("--reward", choices=("lq_shaped", "shaped", "terminal"), default=None,
                    help="training reward: terminal-mode rewards plus the LQ cost-to-go "
