@@ -220,3 +220,71 @@ def test_gramians_over_long_horizons_and_at_one() -> None:
                                    atol=1e-9 * scale)
         np.testing.assert_allclose(dynamics.gramian_batch(ta, tb, np.array([t]))[0], ref,
                                    rtol=0, atol=1e-9 * scale)
+
+
+def test_long_double_inputs_computed_in_float64() -> None:
+    """Inputs wider than float64 (np.longdouble) are rounded to float64 on entry: the same
+    bits as their float64 values, float64 out (a long-double computation rounded at the
+    end differs in the last bits)."""
+    rng = np.random.default_rng(7)
+    M = rng.normal(size=(4, 3, 3))
+    s = rng.uniform(0.5, 3.0, size=200)
+    s_ld = s.astype(np.longdouble) + np.spacing(s).astype(np.longdouble) / 4  # rounds to s
+    assert np.all(s_ld != s) and np.all(s_ld.astype(float) == s)
+    pairs = [
+        (dynamics.expm_batch(M.astype(np.longdouble)), dynamics.expm_batch(M)),
+        (dynamics.lag_entries(0.3, s_ld), dynamics.lag_entries(0.3, s)),
+        (dynamics.expA(0.3, s_ld), dynamics.expA(0.3, s)),
+        (dynamics.zoh_batch(0.3, s_ld), dynamics.zoh_batch(0.3, s)),
+        (dynamics.gramian_batch(0.3, 0.6, s_ld), dynamics.gramian_batch(0.3, 0.6, s)),
+    ]
+    for got, want in pairs:
+        for g, w in zip(got if isinstance(got, tuple) else [got],
+                        want if isinstance(want, tuple) else [want], strict=True):
+            assert g.dtype == np.float64
+            np.testing.assert_array_equal(g, w)
+
+
+def test_expm_batch_against_the_rotation_closed_form() -> None:
+    """e^{[[0, a], [-a, 0]]} = [[cos a, sin a], [-sin a, cos a]] to rounding: the scaling
+    keeps |M / 2^s|_1 <= 1/2, where 18 Taylor terms are exact to 1e-22 (at |.|_1 = 1.5
+    they are off by ~4e-14, at 2 by ~7e-12), for matrices of 1-norm 3 and 4 and for a
+    stack of 1000 angles up to 3, scaled by its largest matrix (not by the stack's total,
+    which would square 11 more times and lose ~7e-13)."""
+
+    def rotation(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        M = np.zeros(a.shape + (2, 2))
+        M[..., 0, 1], M[..., 1, 0] = a, -a
+        E = np.zeros_like(M)
+        E[..., 0, 0] = E[..., 1, 1] = np.cos(a)
+        E[..., 0, 1], E[..., 1, 0] = np.sin(a), -np.sin(a)
+        return M, E
+
+    for a in (np.array(3.0), np.array(4.0), np.linspace(0.1, 3.0, 1000)):
+        M, ref = rotation(a)
+        np.testing.assert_allclose(dynamics.expm_batch(M), ref, rtol=0, atol=4e-15)
+
+
+def test_gramians_for_a_short_lag_over_a_long_horizon() -> None:
+    """tau = 0.02 over t = 10 (t / tau = 500): the interval is halved until
+    h <= min(tau) / 2 (10 doublings); Van Loan on h = t would need e^{500}."""
+    for ta, tb in ((0.02, 0.05), (0.05, 0.05)):
+        ref = _gramian_quad(ta, tb, 10.0)
+        scale = np.abs(ref).max()
+        np.testing.assert_allclose(dynamics.cross_gramian(ta, tb, 10.0), ref, rtol=0,
+                                   atol=1e-12 * scale)
+        np.testing.assert_allclose(dynamics.gramian_batch(ta, tb, np.array([10.0]))[0], ref,
+                                   rtol=0, atol=1e-12 * scale)
+
+
+def test_offsets_of_any_shape_are_read_flat() -> None:
+    """gramian_batch, input_response and zoh_batch take an array of offsets of any shape
+    and answer for s.ravel(): (s.size, ...)."""
+    s = np.array([[0.2, 1.0], [2.5, 0.0]])
+    for got, want in (
+        (dynamics.gramian_batch(0.3, 0.6, s), dynamics.gramian_batch(0.3, 0.6, s.ravel())),
+        (dynamics.input_response(0.3, s), dynamics.input_response(0.3, s.ravel())),
+        (dynamics.zoh_batch(0.3, s)[0], dynamics.zoh_batch(0.3, s.ravel())[0]),
+    ):
+        assert got.shape[0] == 4
+        np.testing.assert_array_equal(got, want)
