@@ -161,9 +161,10 @@ class PlatoonBatch:
         #: what the followers know (V2V buffers, sensor noise; platoon_env.information)
         #: when the config's information is imperfect, else None (perfect information)
         self.info: information.InfoState | None = None
-        #: (state, its observation fields) from the last full step, used (once) by
-        #: :meth:`observe` while that state is current (sim.step_observe)
-        self._fields: tuple[sim.SimState, F64] | None = None
+        #: (state, its observation fields, its perfect-information observations or
+        #: None) from the last full step, used (once) by :meth:`observe` while that
+        #: state is current (sim.step_observe)
+        self._fields: tuple[sim.SimState, F64, F32 | None] | None = None
         self._buffer: F64 | None = None  # the fields' buffer, reused step after step
 
     def seed(self, seeds: Seeds, idx: Rows) -> None:
@@ -261,9 +262,13 @@ class PlatoonBatch:
         if rows is None:
             if self._buffer is None:
                 self._buffer = sim.fields_buffer(self.model, self.num_platoons)
-            result, fields = sim.step_observe(self.model, self.state, u, out=self._buffer)
+            # perfect information: the observations too, block by block with the step
+            obs = (np.empty((self.num_platoons, self.config.n_followers, sim.OBS_DIM),
+                            dtype=np.float32) if self.info is None else None)
+            result, fields = sim.step_observe(self.model, self.state, u, out=self._buffer,
+                                              observations=obs)
             self.state = result.state
-            self._fields = (result.state, fields)
+            self._fields = (result.state, fields, obs)
             self._step_info(result, None)
             return result
         res = sim.step(self.model, sim.SimState._make(f[rows] for f in self.state), u[rows])
@@ -287,6 +292,8 @@ class PlatoonBatch:
         assert self.state is not None
         cached, self._fields = self._fields, None
         if cached is not None and cached[0] is self.state:  # fields of this very state
+            if cached[2] is not None:  # made with the step (never returned before)
+                return cached[2]
             return sim.observation(self.model, self.state, cached[1], self.info)
         return sim.observe(self.model, self.state, self.info)
 
@@ -315,7 +322,7 @@ class PlatoonBatch:
         no_rows = np.zeros(0, dtype=np.intp)
         if mode is AutoresetMode.NEXT_STEP:
             ended = self.state.done
-            if not ended.any():
+            if not np.count_nonzero(ended):  # (a fraction of the time of .any())
                 result = self.step(u)
                 return Transition(self.observe(), result.reward, result.terminated,
                                   result.truncated, no_rows, None, None)

@@ -115,26 +115,33 @@ def _components(x: F64) -> F64 | None:
     state ``x`` (B, N+1, 3) that the core built (a transposed view of them, see
     :func:`_propagate`); None for any other layout (an initial state, a copy)."""
     t = x.transpose(2, 0, 1)
-    return t.reshape(3, -1) if t.flags.c_contiguous else None
+    # each component's (B, N+1) rows contiguous (a block of them too): a view
+    return t.reshape(3, -1) if t[0].flags.c_contiguous and t.dtype == np.float64 else None
 
 
 def _differences(x: F64, d: F64) -> None:
     """Fill d (3, B (N+1)) with x_j - x_{j+1} per component on the flat vehicle axis
     (slot N of each platoon is scratch; the very last one is set to 0)."""
     S = _components(x)
-    d[:, -1] = 0.0
     if S is not None:
-        np.subtract(S[:, :-1], S[:, 1:], out=d[:, :-1])
+        _component_differences(S, d)
     else:
+        d[:, -1] = 0.0
         xf = x.reshape(-1, 3)
         np.subtract(xf[:-1].T, xf[1:].T, out=d[:, :-1])
+
+
+def _component_differences(S: F64, d: F64) -> None:
+    """:func:`_differences` from the component rows S (3, B (N+1)) of the states."""
+    d[:, -1] = 0.0
+    np.subtract(S[:, :-1], S[:, 1:], out=d[:, :-1])
 
 
 def _uniform_step(k: NDArray[np.int64]) -> int | None:
     """k[0] when every platoon is at the same step (the usual case: synchronised
     fixed-horizon episodes), else None."""
-    k0 = int(k[0])
-    return k0 if k.shape[0] == 1 or bool((k == k0).all()) else None
+    k0 = int(k[0])  # (count_nonzero: a fraction of the time of .all() on small arrays)
+    return k0 if k.shape[0] == 1 or not np.count_nonzero(k != k0) else None
 
 
 def _free_into(model: Model, x: F64, k: NDArray[np.int64], k0: int | None, y_p: F64,
@@ -178,12 +185,18 @@ def _free_into(model: Model, x: F64, k: NDArray[np.int64], k0: int | None, y_p: 
 
 
 def _followers(F: F64, B: int, n1: int, dtype: Any = np.float64) -> Any:
-    """(B, N, D) C-contiguous from flat fields F (D, B (N+1)), scratch slots dropped:
-    one transposing pass (with the cast to ``dtype``)."""
-    D = F.shape[0]
-    out = np.empty((B, n1 - 1, D), dtype=dtype)
-    out.transpose(2, 0, 1)[...] = F.reshape(D, B, n1)[:, :, :-1]
+    """(B, N, D) C-contiguous from flat fields F (D, B (N+1)), scratch slots dropped
+    (:func:`_followers_into` a new array of ``dtype``)."""
+    out = np.empty((B, n1 - 1, F.shape[0]), dtype=dtype)
+    _followers_into(F, out)
     return out
+
+
+def _followers_into(F: F64, out: NDArray[Any]) -> None:
+    """Fill ``out`` (B, N, D) from flat fields F (D, B (N+1)), scratch slots dropped: one
+    transposing pass (with the cast to ``out``'s dtype)."""
+    B, n, D = out.shape
+    out.transpose(2, 0, 1)[...] = F.reshape(D, B, n + 1)[:, :, :-1]
 
 
 def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
@@ -253,17 +266,33 @@ def init(model: Model, x0: F64) -> SimState:
     )
 
 
-def step(model: Model, state: SimState, u_followers: F64) -> StepResult:
+#: Vehicles per block of the batched step, B (N+1) rounded down to whole platoons (at
+#: least one platoon a block). :func:`step` and :func:`step_observe` run their ~35 passes
+#: over memory block after block, each block writing its rows of the preallocated
+#: outputs, so that a block's temporaries (about 40 float64 a vehicle: 5 MB here) stay in
+#: cache between the passes instead of streaming from memory on every one of them. Every
+#: operation in a block is elementwise per vehicle or per platoon, so the blocks change
+#: no bit (tests/test_sim.py); what reduces over the three components (the terminal
+#: cost's einsum) runs on the whole batch after the blocks. Measured on this project's
+#: machine (docs/benchmark.md): 8192-32768 are within a few % of each other, the
+#: unblocked step at 1 M vehicles 1.5-2x slower.
+STEP_BLOCK_VEHICLES = 65536
+
+
+def step(model: Model, state: SimState, u_followers: F64, *,
+         block_vehicles: int | None = None) -> StepResult:
     """Advance B platoons by one step of length dt under inputs u_followers (B, N) [m/s^2].
 
     Pure: ``state`` is not modified. Inputs must already be finite and inside the
-    action bound (the adapters validate and clip).
+    action bound (the adapters validate and clip). ``block_vehicles``: vehicles per block
+    (default :data:`STEP_BLOCK_VEHICLES`; the same bits for any value).
     """
-    return _step(model, state, np.asarray(u_followers, dtype=float), None)
+    return _step(model, state, np.asarray(u_followers, dtype=float), None, block_vehicles, None)
 
 
 def step_observe(
-    model: Model, state: SimState, u_followers: F64, out: F64 | None = None
+    model: Model, state: SimState, u_followers: F64, out: F64 | None = None, *,
+    block_vehicles: int | None = None, observations: NDArray[np.float32] | None = None,
 ) -> tuple[StepResult, F64]:
     """:func:`step`, and the perfect-information observation fields of the new state,
     (12, B (N+1)) float64 on the flat vehicle axis (for :func:`observation`): one pass
@@ -272,11 +301,15 @@ def step_observe(
     same bits as ``step`` followed by ``observe``.
 
     ``out``: a buffer from :func:`fields_buffer` to fill (its constant rows are written
-    once, there), else a new one.
+    once, there), else a new one. ``block_vehicles``: as :func:`step`.
+    ``observations``: a (B, N, 12) float32 array to fill, block by block, with the
+    perfect-information observations of the new state (what :func:`observation` makes
+    of the fields without an information state; the same bits).
     """
     x = state.x
     F = fields_buffer(model, x.shape[0]) if out is None else out
-    return _step(model, state, np.asarray(u_followers, dtype=float), F), F
+    u = np.asarray(u_followers, dtype=float)
+    return _step(model, state, u, F, block_vehicles, observations), F
 
 
 def fields_buffer(model: Model, B: int) -> F64:
@@ -287,62 +320,62 @@ def fields_buffer(model: Model, B: int) -> F64:
     return F
 
 
-def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None) -> StepResult:
+class _StepOut(NamedTuple):
+    """The per-platoon outputs of a step that its blocks fill (rows of B platoons);
+    ``collision_cost`` and ``penalty`` only where the config accumulates them."""
+
+    u: F64  # (B, N+1) applied inputs
+    reward: F64  # (B, N) this step's cost, negated in place into the reward
+    effort: F64  # (B, N)
+    collision_cost: F64 | None  # (B, N), running collision avoidance only
+    penalty: F64 | None  # (B, N), collision penalty > 0 only
+    min_gap: F64  # (B, N)
+    in_collision: NDArray[np.bool_]  # (B, N)
+    collided: NDArray[np.bool_]  # (B, N)
+
+
+def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
+          block_vehicles: int | None, obs: NDArray[np.float32] | None) -> StepResult:
     cfg = model.config
-    dt = cfg.dt
     K = model.n_steps
     B, n1 = state.x.shape[0], state.x.shape[1]
+    n = n1 - 1
     k0 = _uniform_step(state.k)  # the step of every platoon, or None
-    u = np.empty((B, n1))
-    if k0 is None:
-        u[:, 0] = model.leader_u[np.minimum(state.k, K - 1)]
-    else:
-        u[:, 0] = model.leader_u[min(k0, K - 1)]
-    u[:, 1:] = u_followers
-    x_new = _propagate(model, state.x, u)
     k_new = state.k + 1
-
     if k0 is None:
         at_end = k_new >= K  # (B,)
-        any_end = bool(at_end.any())
+        any_end = bool(np.count_nonzero(at_end))
     else:
         any_end = k0 + 1 >= K
-        at_end = np.full(B, any_end)
-    running = cfg.collision_avoidance == "running"
-    if cfg.effort == "absolute":  # u_i^2 of game.effort_rate, on the contiguous inputs
-        step_cost = np.multiply(u_followers, u_followers)
+        at_end = np.zeros(B, dtype=bool)
+        if any_end:
+            at_end[:] = True
+    X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
+    x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
+    out = _StepOut(
+        np.empty((B, n1)), np.empty((B, n)), np.empty((B, n)),
+        np.empty((B, n)) if cfg.collision_avoidance == "running" else None,
+        np.empty((B, n)) if cfg.collision_penalty > 0 else None,
+        np.empty((B, n)), np.empty((B, n), dtype=bool), np.empty((B, n), dtype=bool))
+    per = max(1, (STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles) // n1)
+    if per >= B:  # one block
+        _step_block(model, state, u_followers, k_new, k0, X, out, F, obs)
     else:
-        step_cost = game.effort_rate(u, cfg.effort)
-    np.multiply(dt, step_cost, out=step_cost)
-    effort = state.effort + step_cost
-    collision_cost = state.collision_cost
-    if running or any_end:
+        for b0 in range(0, B, per):
+            rows = slice(b0, b0 + per)
+            _step_block(model, SimState._make(f[rows] for f in state), u_followers[rows],
+                        k_new[rows], k0, X[:, rows],
+                        _StepOut._make(None if f is None else f[rows] for f in out),
+                        None if F is None else F[:, b0 * n1:min(b0 + per, B) * n1],
+                        None if obs is None else obs[rows])
+
+    effort, reward = out.effort, out.reward
+    collision_cost = state.collision_cost if out.collision_cost is None else out.collision_cost
+    penalty = state.penalty if out.penalty is None else out.penalty
+    terminal = state.terminal
+    if any_end:
         # C-contiguous: einsum's reduction order (last bits) depends on the layout
         y_new = np.ascontiguousarray(game.errors(x_new, model.spacing))
-    if running:
-        y_old = game.errors(state.x, model.spacing)
-        c_old = game.collision_term(y_old, model.spacing, model.safe, model.mu, cfg.epsilon)
-        c_new = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
-        run = 0.5 * dt * (c_old + c_new)
-        step_cost = step_cost + run
-        collision_cost = collision_cost + run
-
-    positions = x_new[:, :, 0]  # (B, N+1), contiguous rows
-    g = np.subtract(positions[:, :-1], positions[:, 1:])  # gaps p_{i-1} - p_i (B, N)
-    in_coll = np.less(g, _tiled(model, B)["safe_followers"])  # g < r_i
-    min_gap = np.minimum(state.min_gap, g)
-    penalty = state.penalty
-    if cfg.collision_penalty > 0:
-        pen = cfg.collision_penalty * (in_coll & ~state.in_collision)
-        step_cost = step_cost + pen
-        penalty = penalty + pen
-    if F is not None:  # the observation fields of the new state
-        _differences(x_new, F[0:3])
-        _fields(model, x_new, k_new, u, F, None if k0 is None else k0 + 1)
-
-    terminal = state.terminal
-    reward = np.negative(step_cost, out=step_cost)  # step_cost is this step's own array
-    if any_end:
         term_err = np.where(at_end[:, None], game.terminal_error_cost(y_new, model.omega), 0.0)
         terminal = state.terminal + term_err
         if cfg.collision_avoidance == "terminal":
@@ -363,24 +396,80 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None) -> Ste
     # reaching it terminates the episode, it never truncates it (docs/env.md, Episode End)
     terminated: NDArray[np.bool_] = at_end.copy() if k0 is None else at_end
     if cfg.terminate_on_collision:
-        terminated |= in_coll.any(axis=1)
+        terminated |= out.in_collision.any(axis=1)
     truncated = np.zeros(B, dtype=bool)
     new_state = SimState(
         x=x_new,
         k=k_new,
-        u_prev=u,
+        u_prev=out.u,
         effort=effort,
         terminal=terminal,
         collision_cost=collision_cost,
         penalty=penalty,
         potential=phi,
         shaping_offset=state.shaping_offset,
-        min_gap=min_gap,
-        in_collision=in_coll,
-        collided=state.collided | in_coll,
+        min_gap=out.min_gap,
+        in_collision=out.in_collision,
+        collided=out.collided,
         done=terminated.copy(),  # terminated | truncated: the core never truncates
     )
-    return StepResult(new_state, reward, terminated, truncated, u)
+    return StepResult(new_state, reward, terminated, truncated, out.u)
+
+
+def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[np.int64],
+                k0: int | None, X: F64, o: _StepOut, F: F64 | None,
+                obs: NDArray[np.float32] | None) -> None:
+    """The elementwise part of :func:`step` for one block of platoons: ``state``,
+    ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
+    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o``, ``F`` (the
+    observation fields, or None) and ``obs`` (their float32 observations, or None) are
+    the block's rows of the outputs, filled here. The reward is left as minus the step's
+    cost (effort, running collision term, penalty); the terminal cost and the shaping
+    potential are added on the whole batch."""
+    cfg = model.config
+    dt = cfg.dt
+    K = model.n_steps
+    B = state.x.shape[0]
+    u = o.u
+    if k0 is None:
+        u[:, 0] = model.leader_u[np.minimum(state.k, K - 1)]
+    else:
+        u[:, 0] = model.leader_u[min(k0, K - 1)]
+    u[:, 1:] = u_followers
+    S = X.reshape(3, -1)  # a view: each component's block of rows is contiguous
+    _propagate(model, state.x, u, S)
+    x_new = X.transpose(1, 2, 0)
+    step_cost = o.reward  # this block's own rows
+    if cfg.effort == "absolute":  # u_i^2 of game.effort_rate, on the contiguous inputs
+        np.multiply(u_followers, u_followers, out=step_cost)
+    else:
+        step_cost[...] = game.effort_rate(u, cfg.effort)
+    np.multiply(dt, step_cost, out=step_cost)
+    np.add(state.effort, step_cost, out=o.effort)
+    if o.collision_cost is not None:  # running collision avoidance (elementwise)
+        y_old = game.errors(state.x, model.spacing)
+        y_new = game.errors(x_new, model.spacing)
+        c_old = game.collision_term(y_old, model.spacing, model.safe, model.mu, cfg.epsilon)
+        c_new = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
+        run = 0.5 * dt * (c_old + c_new)
+        np.add(step_cost, run, out=step_cost)
+        np.add(state.collision_cost, run, out=o.collision_cost)
+
+    positions = x_new[:, :, 0]  # (B, N+1), contiguous rows
+    g = np.subtract(positions[:, :-1], positions[:, 1:])  # gaps p_{i-1} - p_i (B, N)
+    in_coll = np.less(g, _tiled(model, B)["safe_followers"], out=o.in_collision)  # g < r_i
+    np.minimum(state.min_gap, g, out=o.min_gap)
+    if o.penalty is not None:
+        pen = cfg.collision_penalty * (in_coll & ~state.in_collision)
+        np.add(step_cost, pen, out=step_cost)
+        np.add(state.penalty, pen, out=o.penalty)
+    np.logical_or(state.collided, in_coll, out=o.collided)
+    if F is not None:  # the observation fields of the new state
+        _component_differences(S, F[0:3])
+        _fields(model, x_new, k_new, u, F, None if k0 is None else k0 + 1)
+        if obs is not None:
+            _followers_into(F, obs)
+    np.negative(step_cost, out=step_cost)
 
 
 class _FlatCoefficients(NamedTuple):
@@ -393,18 +482,18 @@ class _FlatCoefficients(NamedTuple):
     u_rows: F64  # (3, 1) or (3, B (N+1)): pu, vu, au
 
 
-def _propagate(model: Model, x: F64, u: F64) -> F64:
+def _propagate(model: Model, x: F64, u: F64, O: F64) -> None:
     """:func:`platoon_env.dynamics.propagate` on the flat (B (N+1),) vehicle axis, the
     same arithmetic in the same order::
 
         p' = ((p + dt v) + pa a) + pu u,   v' = (v + va a) + vu u,   a' = aa a + au u
 
-    (the a and u terms of the three rows in one call each).
-
-    Returns the new states (B, N+1, 3) as a transposed view of contiguous (3, B, N+1)
-    position, velocity and acceleration rows (:func:`_components`): the next step, the
-    differences and the prediction read them without strides. Values, shapes and
-    indexing are those of any (B, N+1, 3) array; a copy is C-contiguous again.
+    (the a and u terms of the three rows in one call each), written into ``O``
+    (3, B (N+1)): the position, velocity and acceleration rows behind the states
+    :func:`step` returns (a transposed (B, N+1, 3) view of contiguous (3, B, N+1) rows,
+    :func:`_components`): the next step, the differences and the prediction read them
+    without strides. Values, shapes and indexing are those of any (B, N+1, 3) array; a
+    copy is C-contiguous again.
     """
     B, n1 = x.shape[0], x.shape[1]
     M = B * n1
@@ -414,15 +503,12 @@ def _propagate(model: Model, x: F64, u: F64) -> F64:
         p, v, a = (x[:, :, j].reshape(M) for j in range(3))
     else:
         p, v, a = S
-    new = np.empty((3, B, n1))
-    O = new.reshape(3, M)
     np.multiply(c.dt, v, out=O[0])
     np.add(p, O[0], out=O[0])  # p + dt v
     O[1] = v
     np.multiply(c.aa, a, out=O[2])  # aa a
     np.add(O[:2], np.multiply(c.a_rows, a), out=O[:2])  # + pa a, + va a
     np.add(O, np.multiply(c.u_rows, u.reshape(M)), out=O)  # + pu u, + vu u, + au u
-    return new.transpose(1, 2, 0)
 
 
 def _coefficients(model: Model, B: int) -> _FlatCoefficients:

@@ -62,6 +62,10 @@ F64 = NDArray[np.float64]
 Bools = NDArray[np.bool_]
 
 
+#: "_key" of each info key (the mask's name), formed once.
+_MASK_KEYS = {key: "_" + key for key in INFO_KEYS}
+
+
 def _sum_in_order(r: F64) -> F64:
     """Row sums of r (B, N) added in vehicle order, ((r_1 + r_2) + r_3) + ..., exactly as
     CentralizedPlatoonEnv's Python ``sum`` (numpy's row ``sum`` is pairwise for N >= 8):
@@ -199,26 +203,26 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
 
     def _infos(self, mask: Bools | None) -> dict[str, Any]:
         """Dict of (B, N) arrays; fresh copies, so that a caller's edits cannot reach
-        the state (whose arrays the core may carry over from step to step)."""
+        the state (whose arrays the core may carry over from step to step). The float
+        and the boolean columns are copied in one call each, the masks filled in one
+        (each key gets its own rows of a fresh array)."""
         s = self.batch.state
         assert s is not None
-        values = {
-            "pi": sim.pi(s),
-            "effort": s.effort.copy(),
-            "terminal": s.terminal.copy(),
-            "collision_cost": s.collision_cost.copy(),
-            "min_gap": s.min_gap.copy(),
-            "collided": s.collided.copy(),
-            "clipped": self._clipped.copy(),
-        }
+        B = self.num_envs
+        floats = np.concatenate((s.effort, s.terminal, s.collision_cost, s.min_gap))
+        flags = np.concatenate((s.collided, self._clipped))
+        cols = {"pi": sim.pi(s), "effort": floats[:B], "terminal": floats[B:2 * B],
+                "collision_cost": floats[2 * B:3 * B], "min_gap": floats[3 * B:],
+                "collided": flags[:B], "clipped": flags[B:]}
+        values = {key: cols[key] for key in INFO_KEYS}
         # imperfect information: what was measured, received and lost (B, N, ...)
         values.update(self.batch.info_columns())
+        masks = np.empty((len(values), B), dtype=bool)
+        masks[...] = True if mask is None else mask
         infos: dict[str, Any] = {}
-        if mask is None:
-            mask = np.ones(self.num_envs, dtype=bool)
-        for key in (*INFO_KEYS, *(k for k in values if k not in INFO_KEYS)):
+        for row, key in enumerate(values):  # INFO_KEYS first
             infos[key] = values[key]
-            infos[f"_{key}"] = mask.copy()
+            infos[_MASK_KEYS.get(key) or "_" + key] = masks[row]
         return infos
 
     def render(self) -> tuple[Any, ...] | None:

@@ -365,3 +365,45 @@ def test_float_path_functions_equal_the_batched_core(name: str) -> None:
             state = res.state
             if terminated:
                 break
+
+
+# ---------------------------------------------------------------- the blocked step
+@pytest.mark.parametrize("name", list(PARITY_CONFIGS))
+def test_blocked_step_equals_the_unblocked_step(name: str) -> None:
+    """The step run block after block (sim.STEP_BLOCK_VEHICLES) gives the bits of one
+    block over the whole batch: blocks of one platoon, of two, of three with one left
+    over, the default; states of the core's layout and C-contiguous copies; platoons at
+    different steps; whole episodes, through the end step, with collisions (the inputs
+    are large enough that some platoon collides in every config)."""
+    cfg = _config(**PARITY_CONFIGS[name])
+    model = model_of(cfg)
+    n1 = cfg.n_vehicles
+    B = 7
+    blocks = [1, 2 * n1, 3 * n1 + 1, None]  # 1 vehicle: still a whole platoon a block
+    rng = np.random.default_rng(5)
+    x0 = _x0(cfg, B)
+    x0[3, 1, :2] = [-1.1, 25.0]  # 0.1 m outside r_1, closing at 5 m/s: collides at once
+    state = sim.init(model, x0)
+    collided = False
+    for k in range(cfg.n_steps + 1):
+        if k == 2:  # desynchronise: platoons 1 and 5 one step behind
+            state = state._replace(k=state.k - np.array([0, 1, 0, 0, 0, 1, 0]))
+        u = rng.uniform(-6, 6, (B, cfg.n_followers))
+        ref, F_ref = sim.step_observe(model, state, u, block_vehicles=B * n1)
+        obs_ref = sim.observation(model, ref.state, F_ref)
+        for start in (state, sim.SimState(*(np.array(f, order="C") for f in state))):
+            for block in blocks:
+                plain = sim.step(model, start, u, block_vehicles=block)
+                obs = np.full((B, cfg.n_followers, sim.OBS_DIM), np.nan, dtype=np.float32)
+                fused, F = sim.step_observe(model, start, u, block_vehicles=block,
+                                            observations=obs)
+                for res in (plain, fused):
+                    _assert_same_state(res.state, ref.state)
+                    for x, y in zip(res[1:], ref[1:], strict=True):
+                        assert _bits(x) == _bits(y)
+                assert _bits(obs) == _bits(obs_ref)
+                assert _bits(sim.observation(model, fused.state, F)) == _bits(obs_ref)
+        collided |= bool(ref.state.in_collision.any())
+        state = ref.state
+    assert collided
+    assert state.k.max() > cfg.n_steps  # stepped past T (the core does not stop there)

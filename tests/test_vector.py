@@ -571,3 +571,43 @@ def test_vector_env_observations_are_fresh_contiguous_arrays() -> None:
         kept.append((obs, obs.copy()))
     for a, b in kept:
         np.testing.assert_array_equal(a, b)
+
+
+#: The blocked-step test's configs: SCENARIOS (terminal and shaped rewards, running and
+#: terminal collision avoidance, penalties, collisions that end episodes at different
+#: steps), plus a leader profile and imperfect information.
+BLOCK_CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    **{name: (name, {}) for name in SCENARIOS},
+    "leader_profile": ("crashy", dict(leader_accel=tuple(np.sin(np.arange(20.0)) - 0.3))),
+    "imperfect": ("shaped_running", dict(sensor_noise=(0.1, 0.1, 0.05), v2v_delay=1,
+                                         packet_loss=0.2, topology="two_predecessor")),
+}
+
+
+@pytest.mark.parametrize("case", list(BLOCK_CASES))
+def test_blocked_core_leaves_every_output_unchanged(
+        case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two PlatoonVectorEnvs seeded alike, one stepping its core in one block, one in
+    blocks of one, two and three platoons (sim.STEP_BLOCK_VEHICLES, switched step by
+    step): observations, rewards, flags, infos and the core states equal exactly, over
+    several episodes with their autoresets."""
+    from platoon_env import sim
+
+    name, extra = BLOCK_CASES[case]
+    cfg = _config(name, **extra)
+    B, n1 = 5, cfg.n_vehicles
+    one, blocked = (PlatoonVectorEnv(num_envs=B, config=cfg) for _ in range(2))
+    assert data_equivalence(one.reset(seed=SEED), blocked.reset(seed=SEED), exact=True)
+    rng = np.random.default_rng(3)
+    n_ends = 0
+    for k in range(3 * cfg.n_steps + 2):
+        a = _actions(rng, (B, cfg.n_followers))
+        monkeypatch.setattr(sim, "STEP_BLOCK_VEHICLES", B * n1)
+        expected = one.step(a)
+        monkeypatch.setattr(sim, "STEP_BLOCK_VEHICLES", [1, 2 * n1, 3 * n1 + 2][k % 3])
+        out = blocked.step(a)
+        assert data_equivalence(out, expected, exact=True)
+        for x, y in zip(blocked.sim_state, one.sim_state, strict=True):
+            assert np.array_equal(x, y)
+        n_ends += int((out[2] | out[3]).sum())
+    assert n_ends >= 2 * B
