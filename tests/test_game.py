@@ -139,3 +139,24 @@ def test_errors_gaps_effort_trapezoid_total() -> None:
     np.testing.assert_array_equal(game.pi_total(e, t, k, p), e + t + k + p)
     om = np.array([1.0, 2.0, 3.0])
     np.testing.assert_allclose(game.terminal_error_cost(y[0], om), om * np.sum(y[0] ** 2, axis=-1))
+
+
+def test_long_double_spacing_and_safe_distance_computed_in_float64() -> None:
+    """spacing and safe_distance wider than float64 (np.longdouble) are rounded to float64
+    on entry: errors and the collision term give float64 and the bits of the float64
+    values (the cast kept the long double in y_p - d and (y_p + d - r)^2)."""
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(50, 4, 3))
+    d, r = np.array([2.0, 3.0, 4.0]), np.array([1.0, 0.5, 1.5])
+    d_ld = d.astype(np.longdouble) + np.spacing(d).astype(np.longdouble) / 4  # rounds to d
+    r_ld = r.astype(np.longdouble) + np.spacing(r).astype(np.longdouble) / 4
+    assert np.all(d_ld != d) and np.all(d_ld.astype(float) == d)
+    y = game.errors(x, d)
+    mu = np.array([12.0, 10.0, 1.0])
+    for got, want in ((game.errors(x, d_ld), y),
+                      (game.collision_term(y, d_ld, r, mu, 0.1),
+                       game.collision_term(y, d, r, mu, 0.1)),
+                      (game.collision_term(y, d, r_ld, mu, 0.1),
+                       game.collision_term(y, d, r, mu, 0.1))):
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, want)

@@ -240,3 +240,16 @@ def test_relative_nash_conv_is_over_the_policys_total_pi() -> None:
     run = nash_conv(cfg, ZeroInput(cfg), seeds=(0,))
     assert 0.0 < run.relative[0] <= 1.0  # J_i(BR) >= 0, so NashConv <= sum_i J_i(policy)
     assert run.relative[0] == pytest.approx(run.gains.sum() / run.pi_policy.sum(), rel=1e-15)
+
+
+def test_nash_conv_passes_its_iteration_cap_to_the_best_responses() -> None:
+    """maxiter caps the L-BFGS best responses of the running collision term: stopped
+    after one iteration none has converged and each finds a higher J_i (a smaller,
+    still valid lower bound on the gain) than the converged default."""
+    cfg = paper_example(dt=0.5, collision_avoidance="running")
+    capped = nash_conv(cfg, ZeroInput(cfg), maxiter=1)
+    full = nash_conv(cfg, ZeroInput(cfg))
+    assert full.converged.all() and not capped.converged.any()
+    np.testing.assert_array_equal(capped.pi_policy, full.pi_policy)
+    assert np.all(capped.pi_br > full.pi_br)
+    assert np.all(capped.gains >= 0.0)
