@@ -18,7 +18,8 @@ Suites (``platoon-env bench [SUITE] ...``; ``scripts/benchmark.py`` and
   3. The same VectorEnv against VMAS ``simple_spread`` on the CPU (4 agents, same batch,
      one torch thread). Target >= 20x.
   4. The cost per vehicle-step of the VectorEnv at a fixed batch, N from 16 to 4096:
-     max / min within 1.5x.
+     max / min within 1.5x. ``--scaling-batch`` takes several batches: the first carries
+     the target, the others are shown beside it as (info) rows.
   5. Peak RSS of the B = 16384 run in a subprocess of its own. Target < 300 MB.
   6. (info) the SB3 VecEnv (one follower per sub-env) against the VectorEnv.
 
@@ -54,6 +55,7 @@ import numpy as np
 
 __all__ = [
     "REFERENCES",
+    "SCALING_BATCHES",
     "SCALING_N",
     "TARGETS",
     "Reference",
@@ -77,6 +79,9 @@ TARGETS = {"mpe": 10.0, "floor": 0.25, "vmas": 20.0, "scaling": 1.5, "rss_mb": 3
 #: Follower counts of the N sweep; the spread target covers N >= SCALING_FROM.
 SCALING_N = (1, 4, 16, 64, 256, 1024, 4096)
 SCALING_FROM = 16
+#: Fixed batches of the N sweep: the first carries the spread target (docs/benchmark.md,
+#: "The batch of the N sweep"), the others are shown beside it.
+SCALING_BATCHES = (64, 256)
 #: The references ``--require`` and ``--strict`` know; ``--strict`` requires the first
 #: three (the ``bench`` extra), ``sb3`` comes with the ``rl`` extra.
 REFERENCES = ("mpe2", "vmas", "psutil", "sb3")
@@ -335,26 +340,27 @@ def numpy_floor_steps(batch: int, n: int) -> dict[str, Callable[[], Any]]:
 
 def breakdown(env: Any, step: Callable[[], Any], budget: float, reps: int) -> dict[str, float]:
     """Seconds per call of the env's step and of the core it runs on its batch,
-    ``sim.step_observe`` + ``sim.observation`` (the step, the observation fields and
-    the float32 observations in one pass), and of that core split into the step alone
-    (``sim.step``) and the observation's cast-transposition (``sim.observation`` of
-    ready fields), interleaved: env.step - core is the adapter. Reads the env's engine
-    (``env.batch.model``, ``env.batch.state``); raises AttributeError where an env has
-    none."""
+    ``sim.step_observe`` with the observations (the step, the observation fields and
+    the float32 observations in one pass, block by block), and of that core split into
+    the step alone (``sim.step``) and the observation's cast-transposition
+    (``sim.observation`` of ready fields, on its own), interleaved: env.step - core is
+    the adapter. Reads the env's engine (``env.batch.model``, ``env.batch.state``);
+    raises AttributeError where an env has none."""
     from platoon_env import sim
 
     model, state = env.batch.model, env.batch.state
     u0 = np.zeros(state.u_prev[:, 1:].shape)
-    buffer = sim.fields_buffer(model, state.x.shape[0])
+    B, n = u0.shape
+    buffer = sim.fields_buffer(model, B)
     _, fields = sim.step_observe(model, state, u0, out=buffer)
     ready = fields.copy()
 
     def core() -> None:
-        res, F = sim.step_observe(model, state, u0, out=buffer)
-        sim.observation(model, res.state, F)
+        obs = np.empty((B, n, sim.OBS_DIM), dtype=np.float32)
+        sim.step_observe(model, state, u0, out=buffer, observations=obs)
 
     return interleaved({"env.step": step,
-                        "core (sim.step_observe + sim.observation)": core,
+                        "core (sim.step_observe with the observations)": core,
                         "of which sim.step alone": lambda: sim.step(model, state, u0),
                         "of which the float32 (B, N, 12) cast": lambda: sim.observation(
                             model, state, ready)}, budget, reps)
@@ -505,6 +511,74 @@ def _table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
     return "\n".join(out)
 
 
+def core_blocks(batch: int, n: int, budget: float, reps: int) -> dict[str, float]:
+    """Milliseconds per call of the core of a VectorEnv step (``sim.step_observe`` with
+    the float32 observations) of B platoons of N followers, in blocks of
+    ``sim.STEP_BLOCK_VEHICLES`` vehicles (the default) and in one block, interleaved."""
+    from platoon_env import sim
+
+    _, env = vector_env_step(batch, n)
+    model, state = env.batch.model, env.batch.state
+    u0 = np.zeros(state.u_prev[:, 1:].shape)
+    buffer = sim.fields_buffer(model, batch)
+
+    def run(block: int | None) -> Callable[[], Any]:
+        def core() -> None:
+            obs = np.empty((batch, n, sim.OBS_DIM), dtype=np.float32)
+            sim.step_observe(model, state, u0, out=buffer, observations=obs,
+                             block_vehicles=block)
+        return core
+
+    t = interleaved({f"blocks of {sim.STEP_BLOCK_VEHICLES} vehicles": run(None),
+                     "one block": run(batch * (n + 1))}, budget, reps)
+    return {k: 1e3 * v for k, v in t.items()}
+
+
+def _scaling_row(batch: int, scaling_n: Sequence[int], sweep: dict[int, float],
+                 info: bool) -> tuple[Row, dict[int, float], list[str]]:
+    """The spread row of one sweep (seconds per step by N), its seconds per
+    vehicle-step, and its note on the fixed cost; ``info``: an (info) row."""
+    per_vehicle = {n: sweep[n] / (batch * n) for n in scaling_n}
+    covered = [n for n in scaling_n if n >= SCALING_FROM]
+    lo, hi = (covered[0], covered[-1]) if covered else (SCALING_FROM, max(SCALING_N))
+    name = f"cost per vehicle-step, N={lo}..{hi}, batch {batch}: max / min"
+    if len(covered) < 2:
+        return (_not_measured(name, "<= 1.5x", f"needs two N >= {SCALING_FROM} in "
+                              f"--scaling-n (got {','.join(map(str, scaling_n))})"),
+                per_vehicle, [])
+    cost = [per_vehicle[n] for n in covered]
+    spread = max(cost) / min(cost)
+    worst = max(covered, key=per_vehicle.__getitem__)
+    best = min(covered, key=per_vehicle.__getitem__)
+    row = Row(name, spread, _fmt_ratio(spread), "(info)" if info else "<= 1.5x",
+              None if info else spread <= TARGETS["scaling"],
+              f"costliest at N={worst}, cheapest at N={best}")
+    notes = []
+    n0 = scaling_n[0]
+    if n0 < lo:  # the step of the fewest followers is almost all fixed cost
+        fixed = sweep[n0]
+        notes.append(
+            f"fixed cost of a VectorEnv step at batch {batch} (the N={n0} step): "
+            f"{1e6 * fixed:.0f} us, {1e9 * fixed / (batch * lo):.0f} of the "
+            f"{1e9 * per_vehicle[lo]:.0f} ns per vehicle-step at N={lo}; at N={best} "
+            f"{1e9 * per_vehicle[best]:.0f} ns")
+    return row, per_vehicle, notes
+
+
+def _scaling_table(scaling_n: Sequence[int], sweep: dict[int, float], batch: int) -> str:
+    per_vehicle = {n: sweep[n] / (batch * n) for n in scaling_n}
+    n0, n_last = scaling_n[0], scaling_n[-1]
+    lines = []
+    for n in scaling_n:
+        prev = f"{sweep[n] / sweep[n // 4]:.1f}" if n // 4 in sweep else "-"
+        lines.append((str(n), f"{1e3 * sweep[n]:.3f}", f"{sweep[n] / sweep[n0]:.1f}", prev,
+                      f"{1e9 * per_vehicle[n]:.1f}",
+                      f"{per_vehicle[n_last] / per_vehicle[n]:.2f}"))
+    return _table(("N", "ms per step", f"step time / that at N={n0}",
+                   "step time / that at N/4 (linear: 4)", "ns per vehicle-step",
+                   f"vehicle-steps/s / that at N={n_last}"), lines)
+
+
 # ---------------------------------------------------------------- the speed suite
 def add_speed_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The speed benchmark's options (the default suite of ``platoon-env bench``)."""
@@ -514,8 +588,11 @@ def add_speed_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--profile", action="store_true", help="print cProfile tops too")
     g.add_argument("--batch", type=int, default=16384,
                    help="batch of the VectorEnv rows and the RSS run (default 16384)")
-    g.add_argument("--scaling-batch", type=int, default=64,
-                   help="fixed batch of the N sweep (default 64)")
+    g.add_argument("--scaling-batch", type=_int_list, default=list(SCALING_BATCHES),
+                   metavar="B,B,...",
+                   help="fixed batches of the N sweep; the first carries the target, the "
+                        "others are (info) rows (default "
+                        f"{','.join(map(str, SCALING_BATCHES))})")
     g.add_argument("--scaling-n", type=_int_list, default=list(SCALING_N), metavar="N,N,...",
                    help="follower counts of the N sweep (default "
                         f"{','.join(map(str, SCALING_N))}; the spread target covers "
@@ -541,7 +618,7 @@ def run_speed(args: argparse.Namespace) -> int:
     budget, reps = (0.25, 3) if args.quick else (1.0, 5)
     budget = args.budget if args.budget is not None else budget
     reps = args.repeats if args.repeats is not None else reps
-    B, sweep_batch = int(args.batch), int(args.scaling_batch)
+    B, sweep_batches = int(args.batch), list(dict.fromkeys(args.scaling_batch))
     scaling_n = sorted(set(args.scaling_n))
     required = list(dict.fromkeys([*args.require, *(BENCH_EXTRA if args.strict else ())]))
 
@@ -611,7 +688,7 @@ def run_speed(args: argparse.Namespace) -> int:
     else:
         bd = {k: 1e3 * v for k, v in parts.items()}
         bd["adapter (actions, autoreset, reward sum, infos)"] = (
-            bd["env.step"] - bd["core (sim.step_observe + sim.observation)"])
+            bd["env.step"] - bd["core (sim.step_observe with the observations)"])
         bd["numpy floor"] = 1e3 * t_floor
         raw["breakdown_ms"] = bd
     if args.profile:
@@ -650,39 +727,39 @@ def run_speed(args: argparse.Namespace) -> int:
         del sb
     del step_b, env_b
 
-    # 3. scaling in N ----------------------------------------------------------
-    sweep_fns = {n: vector_env_step(sweep_batch, n)[0] for n in scaling_n}
-    sweep: dict[int, float] = interleaved(sweep_fns, budget / 2, 2 * reps)
-    del sweep_fns
-    per_vehicle = {n: sweep[n] / (sweep_batch * n) for n in scaling_n}
-    raw["scaling_batch"] = sweep_batch
-    raw["scaling_ms_per_step"] = {n: 1e3 * t for n, t in sweep.items()}
-    raw["scaling_vehicle_steps_per_s"] = {n: 1 / c for n, c in per_vehicle.items()}
-    raw["scaling_ns_per_vehicle_step"] = {n: 1e9 * c for n, c in per_vehicle.items()}
-    covered = [n for n in scaling_n if n >= SCALING_FROM]
-    lo, hi = (covered[0], covered[-1]) if covered else (SCALING_FROM, max(SCALING_N))
-    sc_name = (f"cost per vehicle-step, N={lo}..{hi}, batch {sweep_batch}: max / min")
-    if len(covered) >= 2:
-        cost = [per_vehicle[n] for n in covered]
-        spread = max(cost) / min(cost)
-        raw["scaling_per_vehicle_cost_spread"] = spread
-        worst = max(covered, key=per_vehicle.__getitem__)
-        best = min(covered, key=per_vehicle.__getitem__)
-        rows.append(Row(sc_name, spread, _fmt_ratio(spread), "<= 1.5x",
-                        spread <= TARGETS["scaling"],
-                        f"costliest at N={worst}, cheapest at N={best}"))
-        n0 = scaling_n[0]
-        if n0 < lo:  # the step of the fewest followers is almost all fixed cost
-            fixed = sweep[n0]
-            raw["scaling_fixed_cost_ms"] = 1e3 * fixed
-            notes.append(
-                f"fixed cost of a VectorEnv step at batch {sweep_batch} (the N={n0} step): "
-                f"{1e6 * fixed:.0f} us, {1e9 * fixed / (sweep_batch * lo):.0f} of the "
-                f"{1e9 * per_vehicle[lo]:.0f} ns per vehicle-step at N={lo}; at N={best} "
-                f"{1e9 * per_vehicle[best]:.0f} ns")
-    else:
-        rows.append(_not_measured(sc_name, "<= 1.5x", f"needs two N >= {SCALING_FROM} in "
-                                  f"--scaling-n (got {','.join(map(str, scaling_n))})"))
+    # 3. scaling in N, at each sweep batch (the first carries the target) -------
+    sweeps: dict[int, dict[int, float]] = {}
+    for i, sb in enumerate(sweep_batches):
+        sweep_fns = {n: vector_env_step(sb, n)[0] for n in scaling_n}
+        sweeps[sb] = interleaved(sweep_fns, budget / 2, 2 * reps)
+        del sweep_fns
+        row, per_vehicle, sweep_notes = _scaling_row(sb, scaling_n, sweeps[sb], i > 0)
+        rows.append(row)
+        notes.extend(sweep_notes)
+        raw.setdefault("scaling_by_batch", {})[sb] = {
+            "ms_per_step": {n: 1e3 * t for n, t in sweeps[sb].items()},
+            "ns_per_vehicle_step": {n: 1e9 * c for n, c in per_vehicle.items()},
+            "per_vehicle_cost_spread": row.value}
+        if i == 0:  # the target's batch, under the keys of earlier runs too
+            raw["scaling_batch"] = sb
+            raw["scaling_ms_per_step"] = {n: 1e3 * t for n, t in sweeps[sb].items()}
+            raw["scaling_vehicle_steps_per_s"] = {n: 1 / c for n, c in per_vehicle.items()}
+            raw["scaling_ns_per_vehicle_step"] = {n: 1e9 * c for n, c in per_vehicle.items()}
+            if row.verdict != "not measured":
+                raw["scaling_per_vehicle_cost_spread"] = row.value
+            if scaling_n[0] < SCALING_FROM:
+                raw["scaling_fixed_cost_ms"] = 1e3 * sweeps[sb][scaling_n[0]]
+    if args.profile and SCALING_FROM in scaling_n:
+        profiles.append(f"PlatoonVectorEnv.step, batch {sweep_batches[0]}, N={SCALING_FROM} "
+                        "(the fixed cost)\n"
+                        + profile(vector_env_step(sweep_batches[0], SCALING_FROM)[0], 2000))
+    n_max, b_max = max(scaling_n), max(sweep_batches)
+    blocks = core_blocks(b_max, n_max, budget, reps)
+    raw["core_blocks_ms"] = blocks
+    notes.append(
+        f"the core (sim.step_observe with the observations) at batch {b_max}, N={n_max} "
+        f"({b_max * (n_max + 1):,} vehicles): " + ", ".join(
+            f"{k} {v:.2f} ms" for k, v in blocks.items()))
 
     # 4. peak RSS ---------------------------------------------------------------
     rss_name = f"peak RSS of the B={B} run (subprocess)"
@@ -709,19 +786,13 @@ def run_speed(args: argparse.Namespace) -> int:
     print(_table(("comparison", "measured", "target", "verdict", "note"),
                  [(r.name, r.shown, r.target, r.verdict, r.note) for r in rows]))
     print()
-    print(f"Scaling in N (PlatoonVectorEnv, batch {sweep_batch} platoons):")
-    print()
-    vs = raw["scaling_vehicle_steps_per_s"]
-    n0, n_last = scaling_n[0], scaling_n[-1]
-    lines = []
-    for n in scaling_n:
-        prev = f"{sweep[n] / sweep[n // 4]:.1f}" if n // 4 in sweep else "-"
-        lines.append((str(n), f"{1e3 * sweep[n]:.3f}", f"{sweep[n] / sweep[n0]:.1f}", prev,
-                      f"{1e9 * per_vehicle[n]:.1f}", f"{vs[n] / vs[n_last]:.2f}"))
-    print(_table(("N", "ms per step", f"step time / that at N={n0}",
-                  "step time / that at N/4 (linear: 4)", "ns per vehicle-step",
-                  f"vehicle-steps/s / that at N={n_last}"), lines))
-    print()
+    for sb, sweep in sweeps.items():
+        print(f"Scaling in N (PlatoonVectorEnv, batch {sb} platoons"
+              + ("" if sb == sweep_batches[0] else "; (info), beside the target's batch")
+              + "):")
+        print()
+        print(_scaling_table(scaling_n, sweep, sb))
+        print()
     print("Raw rates on this machine (context for the ratios):")
     print()
     print(f"- ParallelEnv: {raw['parallel_env_steps_per_s']:,.0f} env-steps/s"
@@ -741,7 +812,9 @@ def run_speed(args: argparse.Namespace) -> int:
             f"{k} {v:.2f} ms" for k, v in raw["breakdown_ms"].items()))
     for note in notes:
         print(f"- {note}")
-    print("- N sweep: " + ", ".join(f"N={n}: {vs[n]:,.0f} vehicle-steps/s" for n in scaling_n))
+    vs = raw["scaling_vehicle_steps_per_s"]
+    print(f"- N sweep at batch {sweep_batches[0]}: "
+          + ", ".join(f"N={n}: {vs[n]:,.0f} vehicle-steps/s" for n in scaling_n))
     print(f"- load average at the end: {_load_average()} (1, 5, 15 min)")
     for p in profiles:
         print()

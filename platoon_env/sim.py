@@ -266,8 +266,9 @@ def init(model: Model, x0: F64) -> SimState:
     )
 
 
-#: Vehicles per block of the batched step, B (N+1) rounded down to whole platoons (at
-#: least one platoon a block). :func:`step` and :func:`step_observe` run their ~35 passes
+#: Vehicles per block of the batched step: B (N+1) vehicles are stepped in
+#: B (N+1) / STEP_BLOCK_VEHICLES blocks (rounded; at least one, at most one a platoon) of
+#: whole platoons, as equal as may be. :func:`step` and :func:`step_observe` run their ~35 passes
 #: over memory block after block, each block writing its rows of the preallocated
 #: outputs, so that a block's temporaries (about 40 float64 a vehicle: 5 MB here) stay in
 #: cache between the passes instead of streaming from memory on every one of them. Every
@@ -352,22 +353,24 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
             at_end[:] = True
     X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
     x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
-    out = _StepOut(
-        np.empty((B, n1)), np.empty((B, n)), np.empty((B, n)),
-        np.empty((B, n)) if cfg.collision_avoidance == "running" else None,
-        np.empty((B, n)) if cfg.collision_penalty > 0 else None,
-        np.empty((B, n)), np.empty((B, n), dtype=bool), np.empty((B, n), dtype=bool))
-    per = max(1, (STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles) // n1)
+    running, penalised = cfg.collision_avoidance == "running", cfg.collision_penalty > 0
+    rows = np.empty((3 + running + penalised, B, n))  # the (B, N) float outputs
+    flags = np.empty((2, B, n), dtype=bool)
+    out = _StepOut(np.empty((B, n1)), rows[0], rows[1], rows[3] if running else None,
+                   rows[-1] if penalised else None, rows[2], flags[0], flags[1])
+    target = STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles
+    n_blocks = min(B, max(1, round(B * n1 / target)))
+    per = -(-B // n_blocks)  # platoons a block, as equal as may be
     if per >= B:  # one block
         _step_block(model, state, u_followers, k_new, k0, X, out, F, obs)
     else:
         for b0 in range(0, B, per):
-            rows = slice(b0, b0 + per)
-            _step_block(model, SimState._make(f[rows] for f in state), u_followers[rows],
-                        k_new[rows], k0, X[:, rows],
-                        _StepOut._make(None if f is None else f[rows] for f in out),
+            blk = slice(b0, b0 + per)
+            _step_block(model, SimState._make(f[blk] for f in state), u_followers[blk],
+                        k_new[blk], k0, X[:, blk],
+                        _StepOut._make(None if f is None else f[blk] for f in out),
                         None if F is None else F[:, b0 * n1:min(b0 + per, B) * n1],
-                        None if obs is None else obs[rows])
+                        None if obs is None else obs[blk])
 
     effort, reward = out.effort, out.reward
     collision_cost = state.collision_cost if out.collision_cost is None else out.collision_cost
@@ -398,20 +401,12 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     if cfg.terminate_on_collision:
         terminated |= out.in_collision.any(axis=1)
     truncated = np.zeros(B, dtype=bool)
-    new_state = SimState(
-        x=x_new,
-        k=k_new,
-        u_prev=out.u,
-        effort=effort,
-        terminal=terminal,
-        collision_cost=collision_cost,
-        penalty=penalty,
-        potential=phi,
-        shaping_offset=state.shaping_offset,
-        min_gap=out.min_gap,
-        in_collision=out.in_collision,
-        collided=out.collided,
-        done=terminated.copy(),  # terminated | truncated: the core never truncates
+    new_state = SimState(  # positional (a fraction of the keywords' time), in field order:
+        x_new, k_new, out.u,  # x, k, u_prev
+        effort, terminal, collision_cost, penalty,
+        phi, state.shaping_offset,  # potential, shaping_offset
+        out.min_gap, out.in_collision, out.collided,
+        terminated.copy(),  # done = terminated | truncated: the core never truncates
     )
     return StepResult(new_state, reward, terminated, truncated, out.u)
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from platoon_env import bench
+from platoon_env import bench, sim
 
 # Tiny sizes: every section runs, each timing a few milliseconds.
 TINY = ["--quick", "--batch", "32", "--scaling-batch", "2", "--scaling-n", "1,16,64",
@@ -85,6 +85,34 @@ def test_quick_prints_every_row_with_finite_figures(
         assert values and all(math.isfinite(v) and v > 0 for v in values), key
     done = [r for r in raw["rows"] if r["verdict"] != "not measured"]
     assert done and all(math.isfinite(r["value"]) and r["value"] > 0 for r in done)
+
+
+def test_several_sweep_batches_the_first_carries_the_target(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--scaling-batch 3,2``: one spread row per batch, the first with the target and
+    a verdict, the other an (info) row; a sweep table and raw figures for each."""
+    out_json = tmp_path / "bench.json"
+    argv = [*TINY, "--scaling-batch", "3,2", "--no-rss", "--json", str(out_json)]
+    assert bench.bench_main(argv) == 0
+    out = capsys.readouterr().out
+    rows = {}
+    for line in out.splitlines():
+        if line.startswith("| cost per vehicle-step"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            rows[cells[0]] = cells[1:]
+    first = rows["cost per vehicle-step, N=16..64, batch 3: max / min"]
+    other = rows["cost per vehicle-step, N=16..64, batch 2: max / min"]
+    assert first[1:3] in (["<= 1.5x", "target met"], ["<= 1.5x", "missed"])
+    assert other[1:3] == ["(info)", "(info)"]
+    assert "Scaling in N (PlatoonVectorEnv, batch 3 platoons):" in out
+    assert "Scaling in N (PlatoonVectorEnv, batch 2 platoons; (info)" in out
+    raw = json.loads(out_json.read_text())
+    assert raw["scaling_batch"] == 3 and set(raw["scaling_by_batch"]) == {"3", "2"}
+    for figures in raw["scaling_by_batch"].values():
+        values = _positive_numbers(figures)
+        assert len(values) == 7 and all(math.isfinite(v) and v > 0 for v in values)
+    assert set(raw["core_blocks_ms"]) == {
+        f"blocks of {sim.STEP_BLOCK_VEHICLES} vehicles", "one block"}
 
 
 def test_missing_references_are_rows_not_silence(
