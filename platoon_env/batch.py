@@ -128,6 +128,11 @@ def _put_rows(state: Any, rows: Rows, fresh: Any) -> Any:
     return type(state)._make(fields)  # a SimState or an InfoState
 
 
+#: ``Transition.reset_rows`` of a step that reset no platoon (read-only, shared).
+_NO_ROWS: Rows = np.zeros(0, dtype=np.intp)
+_NO_ROWS.setflags(write=False)
+
+
 class Transition(NamedTuple):
     """What :meth:`PlatoonBatch.autoreset_step` returns (B platoons, N followers)."""
 
@@ -319,7 +324,7 @@ class PlatoonBatch:
         if self.state is None:
             raise RuntimeError("step() called before reset()")
         B = self.num_platoons
-        no_rows = np.zeros(0, dtype=np.intp)
+        no_rows = _NO_ROWS
         if mode is AutoresetMode.NEXT_STEP:
             ended = self.state.done
             if not np.count_nonzero(ended):  # (a fraction of the time of .any())

@@ -8,7 +8,8 @@ Two ways through the same equations, both bit for bit :func:`step` then :func:`o
 
 * :func:`step_observe` + :func:`observation` (the batched adapters): one pass shares the
   component differences and the free-response prediction between the step, the
-  observation and the shaping potential, on flat per-vehicle rows;
+  observation and the shaping potential, on flat per-vehicle rows, in blocks of
+  platoons that stay in the cache (:data:`STEP_BLOCK_VEHICLES`);
 * :func:`one_step`, :func:`one_fields`, :func:`one_observation` (the ParallelEnv of a
   small platoon): the same operations, in the same order, on the Python floats of one
   platoon (:class:`OneState`), where the batched functions would spend their time in
@@ -266,17 +267,19 @@ def init(model: Model, x0: F64) -> SimState:
     )
 
 
-#: Vehicles per block of the batched step: B (N+1) vehicles are stepped in
-#: B (N+1) / STEP_BLOCK_VEHICLES blocks (rounded; at least one, at most one a platoon) of
-#: whole platoons, as equal as may be. :func:`step` and :func:`step_observe` run their ~35 passes
-#: over memory block after block, each block writing its rows of the preallocated
-#: outputs, so that a block's temporaries (about 40 float64 a vehicle: 5 MB here) stay in
-#: cache between the passes instead of streaming from memory on every one of them. Every
-#: operation in a block is elementwise per vehicle or per platoon, so the blocks change
-#: no bit (tests/test_sim.py); what reduces over the three components (the terminal
-#: cost's einsum) runs on the whole batch after the blocks. Measured on this project's
-#: machine (docs/benchmark.md): 8192-32768 are within a few % of each other, the
-#: unblocked step at 1 M vehicles 1.5-2x slower.
+#: Vehicles per block of the batched step. B (N+1) vehicles are stepped in
+#: round(B (N+1) / STEP_BLOCK_VEHICLES) blocks (at least one, at most one a platoon) of
+#: whole platoons, as equal as may be: :func:`step` and :func:`step_observe` run their
+#: ~35 passes over memory block after block, each block writing its rows of the outputs
+#: (allocated once for the batch), so that a block's temporaries and the observation
+#: fields it casts to float32 stay in the cache between passes (about 300 bytes a
+#: vehicle: 20 MB for a block, within this machine's 32 MB L3) instead of streaming from
+#: memory in every pass. Every operation in a block is elementwise per vehicle or per
+#: platoon, so the blocks change no bit (tests/test_sim.py, tests/test_vector.py); what
+#: reduces over the three components (the terminal cost's einsum) runs on the whole
+#: batch after the blocks. Measured here (the core at B = 256, N = 4096, 1 M vehicles,
+#: CPU time): 27 ns a vehicle-step in blocks of 16384, 22.5 in blocks of 65536, 27 in
+#: blocks of 262144, 33 in one block; below 65536 vehicles a step is one block.
 STEP_BLOCK_VEHICLES = 65536
 
 

@@ -151,6 +151,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.action_map = ActionMap.of(config)
         self._clipped = np.zeros((self.num_envs, n), dtype=bool)  # (B, N)
+        self._action_shape = (self.num_envs, n)
 
     # -------------------------------------------------------------- API
     def reset(
@@ -192,13 +193,12 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     ) -> tuple[F32, F64, Bools, Bools, dict[str, Any]]:
         if self.batch.state is None:
             raise RuntimeError("step() called before reset()")
-        B, n = self.num_envs, self.config.n_followers
-        a = self.action_map.array(actions, (B, n))  # real entries only, exactly (B, N)
+        a = self.action_map.array(actions, self._action_shape)  # real entries only, exactly (B, N)
         u, self._clipped = self.action_map.inputs(a, self.batch.ended)
         t = self.batch.autoreset_step(u, AutoresetMode.NEXT_STEP)
         if t.reset_rows.size:
             self._clipped[t.reset_rows] = False
-        obs = t.obs.reshape(B, -1)
+        obs = t.obs.reshape(self.num_envs, -1)
         return obs, _sum_in_order(t.reward), t.terminated, t.truncated, self._infos(None)
 
     def _infos(self, mask: Bools | None) -> dict[str, Any]:
