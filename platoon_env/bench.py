@@ -81,7 +81,7 @@ SCALING_N = (1, 4, 16, 64, 256, 1024, 4096)
 SCALING_FROM = 16
 #: Fixed batches of the N sweep: the first carries the spread target (docs/benchmark.md,
 #: "The batch of the N sweep"), the others are shown beside it.
-SCALING_BATCHES = (64, 256)
+SCALING_BATCHES = (256, 64)
 #: The references ``--require`` and ``--strict`` know; ``--strict`` requires the first
 #: three (the ``bench`` extra), ``sb3`` comes with the ``rl`` extra.
 REFERENCES = ("mpe2", "vmas", "psutil", "sb3")
