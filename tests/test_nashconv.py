@@ -253,3 +253,34 @@ def test_nash_conv_passes_its_iteration_cap_to_the_best_responses() -> None:
     np.testing.assert_array_equal(capped.pi_policy, full.pi_policy)
     assert np.all(capped.pi_br > full.pi_br)
     assert np.all(capped.gains >= 0.0)
+
+
+def test_running_ca_best_responses_converge_where_lbfgs_stops_on_its_cost() -> None:
+    """omega = 1e4: L-BFGS stops on its cost criterion with gradients of ~1e-6 (above the
+    1e-7 that counts as converged without the solver's success) for vehicles 1, 3 and 4;
+    those best responses are minima (brute force agrees) and are reported converged."""
+    cfg = paper_example(dt=0.5, collision_avoidance="running", omega=1e4)
+    u = np.random.default_rng(1).normal(scale=0.1, size=(cfg.n_steps, cfg.n_vehicles))
+    x0 = np.array(cfg.x0)
+    br = best_response(cfg, x0, u)
+    assert br.converged.all()
+    for i in (1, 3):
+        fmin, _ = _brute_force(cfg, x0, u, i, starts=(br.u[:, i - 1],))
+        assert br.pi[i - 1] == pytest.approx(fmin, rel=1e-9)
+
+
+def test_best_response_computes_in_float64() -> None:
+    """x0 and u wider than float64 (np.longdouble) are rounded on entry: float64 out, the
+    bits of the float64 inputs (for every collision term)."""
+    rng = np.random.default_rng(3)
+    for ca in ("off", "terminal", "running"):
+        cfg = paper_example(dt=0.5, collision_avoidance=ca)
+        x0 = np.array(cfg.x0)
+        u = rng.normal(size=(cfg.n_steps, cfg.n_vehicles))
+        x0_ld = x0.astype(np.longdouble) + np.spacing(x0).astype(np.longdouble) / 4
+        u_ld = u.astype(np.longdouble) + np.spacing(u).astype(np.longdouble) / 4
+        want = best_response(cfg, x0, u)
+        for got in (best_response(cfg, x0_ld, u), best_response(cfg, x0, u_ld)):
+            for name in ("pi", "u", "y_terminal"):
+                assert getattr(got, name).dtype == np.float64
+                np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
