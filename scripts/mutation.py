@@ -13,6 +13,10 @@ tests that execute the mutated function, stopping at the first failure. Needs
     python scripts/mutation.py --modules platoon_env/game.py --worktree
     python scripts/mutation.py --json mutation.json # every verdict and survivor diff
     python scripts/mutation.py --planted --worktree # the hand-planted bugs (PLANTED), ~5 min
+    # after adding tests: rerun what a first run left, name the tests that now kill it
+    python scripts/mutation.py --modules baselines/nash.py --killed-by first.json \\
+        --only-not-killed --json rerun.json
+    python scripts/mutation.py --survivors-md docs/mutation_survivors.md rerun*.json
 
 Two settings matter for honest verdicts:
 
@@ -136,7 +140,68 @@ OUT_OF_SCOPE = re.compile("\u01c1VecAgent\u01c1")
 #: Mutants judged equivalent (no test can tell them from the module), by reason: the
 #: verdicts of docs/mutation_survivors.md. Names are valid for the commit each module was
 #: mutated at (docs/testing.md).
-EQUIVALENT: dict[str, tuple[str, ...]] = {}
+def _names(module: str, func: str, *numbers: int) -> tuple[str, ...]:
+    return tuple(f"{module}.x_{func}__mutmut_{n}" for n in numbers)
+
+
+_DYN, _NC, _BR = "platoon_env.dynamics", "platoon_env.nashconv", "platoon_env.best_response"
+_RO = "platoon_env.best_response.xǁRunningObjectiveǁ"
+EQUIVALENT: dict[str, tuple[str, ...]] = {
+    "a cast the next operation repeats (expA hands tau and s to lag_entries, which casts "
+    "them, and `out[..., 0, 1] = s` casts on assignment; input_response's s only reaches "
+    "expA)": (*_names(_DYN, "expA", 7, 9, 11, 13), *_names(_DYN, "input_response", 4, 6)),
+    "numpy takes any negative size in reshape as the unknown one (reshape(-2) == "
+    "reshape(-1))": (*_names(_DYN, "input_response", 8), *_names(_DYN, "gramian_batch", 8),
+                     *_names(_DYN, "zoh_batch", 27)),
+    "one halving or squaring more than needed: W(2h) = e^{hA} W(h) e^{hA^T} + W(h) and "
+    "e^{2X} = (e^X)^2 are exact, so only rounding changes": (
+        *_names(_DYN, "cross_gramian", 15, 30), *_names(_DYN, "gramian_batch", 41, 56),
+        *_names(_DYN, "expm_batch", 28, 30)),
+    "Van Loan's block exponential on h <= 1.5 tau instead of 0.5 tau: relative error vs "
+    "quad_vec <= 1.8e-15 either way (measured at (tau_a, tau_b, t) = (0.02, 0.05, 10), "
+    "(0.4, 0.9, 3), (0.1, 0.6, 100), (0.5, 0.5, 0.74))": (
+        *_names(_DYN, "cross_gramian", 25), *_names(_DYN, "gramian_batch", 51)),
+    "a Taylor polynomial of degree 19 instead of 18, whose truncation is already below "
+    "1e-22": _names(_DYN, "expm_batch", 48),
+    "a float64 cast of what is float64 already (inputs are cast on entry; scipy returns "
+    "float64)": (*_names(_DYN, "expm_batch", 58, 60), *_names(_BR, "_terminal_states", 7, 9),
+                 *_names(_BR, "best_response", 68, 70, 222, 224),
+                 f"{_RO}_corr__mutmut_24", f"{_RO}_corr__mutmut_26"),
+    "shape[-2] for shape[-1] of a square matrix": _names(_DYN, "expm_batch", 8),
+    "the bound of an empty offset array: the loops run on empty arrays, (0, 3, 3) either "
+    "way": _names(_DYN, "gramian_batch", 35),
+    "a default L-BFGS cap of 3001 instead of 3000: differs only for a best response that "
+    "stops at the cap (none does; the cap itself is tested with maxiter=1)":
+        (*_names(_NC, "nash_conv", 2), *_names(_BR, "best_response", 1)),
+    "a start of a local search changed or dropped (the realised inputs' start of the "
+    "terminal and running best responses): the result changes only where that start lies "
+    "in a better basin than every other start; none found (300 random paper_random "
+    "terminal-CA problems, mu 1-1e4, eps 1e-4-0.1; running CA: the running-CA and discrete "
+    "Nash on paper_random seeds 0-1, a follower ahead of its predecessor with mu up to 1e4: "
+    "every start reaches the same minimum)":
+        _names(_BR, "best_response", 113, 114, 116, 117, 118, 123, 148),
+    "another scipy quasi-Newton method (BFGS when method is None or omitted) or a larger "
+    "L-BFGS memory (maxcor 31): the same minimum to the tests' tolerances":
+        _names(_BR, "best_response", 195, 201, 206),
+    "`<=` for `<` against a threshold or a previous best that is never met with equality "
+    "(a float gradient norm exactly 1e-7; two starts with bit-equal J)":
+        _names(_BR, "best_response", 213, 217),
+    "an attribute no method reads (RunningObjective.effort)": (f"{_RO}__init____mutmut_2",),
+    "a longer FFT (3^ceil(log2 2K) or 2^ceil(log2 3K) >= 2K points): the zero-padded "
+    "linear convolution is the same to rounding":
+        (f"{_RO}__init____mutmut_7", f"{_RO}__init____mutmut_11"),
+    "irfft's default length 2 (m - 1) equals nfft (rfft of an even nfft gives "
+    "m = nfft/2 + 1 bins)": (f"{_RO}_conv__mutmut_11", f"{_RO}_conv__mutmut_14",
+                             f"{_RO}_corr__mutmut_15", f"{_RO}_corr__mutmut_18"),
+    "the `br is not None` guard fires only for an empty seed list, which raises either way "
+    "(AssertionError vs AttributeError; docs/testing.md reports this as a missing "
+    "argument check)": _names(_NC, "nash_conv", 14),
+    "the message of an unreachable error (game_config never ends an episode early)":
+        _names(_NC, "nash_conv", 23, 24),
+    "x=r.x is the trajectory best_response integrates from x0 and u itself, bit for bit "
+    "(checked: paper_example and paper_random with the running term, ZeroInput and "
+    "DiscreteNash); only the work changes": _names(_NC, "nash_conv", 29, 34),
+}
 
 STATUSES = ("killed", "survived", "no tests", "timeout", "suspicious", "segfault", "skipped")
 
@@ -326,6 +391,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--killed-by", type=Path, nargs="+", default=[], metavar="JSON",
                    help="--json files of an earlier run: name the test that kills each of "
                         "their non-killed mutants that this run kills (one pytest run each)")
+    p.add_argument("--only-not-killed", action="store_true",
+                   help="with --killed-by: run only the mutants those files did not kill (on a "
+                        "fresh copy; the module must be unchanged since) and keep their other "
+                        "verdicts (tests were only added, so a kill stays a kill)")
     p.add_argument("--survivors-md", type=Path, default=None, metavar="MD",
                    help="write the per-survivor list from the --json files given as "
                         "arguments (no mutmut run)")
@@ -349,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     verdicts: dict[str, str] = {}
     sessions: dict[str, Path] = {}
     seconds: dict[str, float] = {}
+    earlier = [json.loads(p.read_text()) for p in a.killed_by]
+    if a.only_not_killed and not earlier:
+        raise SystemExit("--only-not-killed needs --killed-by")
     for module in a.modules:
         start = time.monotonic()
         session = work / module.replace("/", "_").removesuffix(".py")
@@ -364,8 +436,23 @@ def main(argv: list[str] | None = None) -> int:
         names = [n for n in a.mutants if _module_of(n) == dotted]
         if a.mutants and not names:
             continue
-        _mutmut(session, "run", "--max-children", str(a.max_children), *names)
-        verdicts.update(_results(session))
+        kept: dict[str, str] = {}
+        if a.only_not_killed:
+            for run in earlier:
+                if module in run["sources"]:
+                    commit = run["sources"][module].split()[0]
+                    if subprocess.run(["git", "diff", "--quiet", commit, "HEAD", "--", module],
+                                      cwd=ROOT).returncode != 0:
+                        raise SystemExit(f"{module} changed since {commit}: rerun it whole")
+                    kept.update({n: v for n, v in run["verdicts"].items()
+                                 if _module_of(n) == dotted})
+            names = [n for n, v in kept.items() if v != "killed"]
+        found: dict[str, str] = {}
+        if names or not a.only_not_killed:
+            _mutmut(session, "run", "--max-children", str(a.max_children), *names)
+            found = _results(session)
+        verdicts.update(kept)
+        verdicts.update({n: v for n, v in found.items() if not kept or n in names})
         seconds[module] = round(time.monotonic() - start, 1)
         print(f"{module}: done in {seconds[module]:.0f} s "
               f"({(session / 'SOURCE').read_text()})", flush=True)
@@ -387,8 +474,7 @@ def main(argv: list[str] | None = None) -> int:
         others = {n: _mutmut(by_module[_module_of(n)], "show", n, check=False)
                   for n, s in verdicts.items() if s != "killed"}
         killed_by: dict[str, str] = {}
-        for earlier in a.killed_by:
-            before = json.loads(earlier.read_text())
+        for before in earlier:
             for n, diff in before["diffs"].items():
                 if verdicts.get(n) == "killed" and n not in killed_by:
                     module = next(m for m in sessions if _module_of(n) ==
