@@ -333,7 +333,10 @@ def policy_from_meta(
     label: str = "ppo",
 ) -> NumpyPolicy:
     """The joint policy of an actor and its bundle JSON, built as
-    :func:`platoon_env.rl.load_policy` builds the SB3 one."""
+    :func:`platoon_env.rl.load_policy` builds the SB3 one. The actor must take the
+    agent spec's ``obs_dim`` inputs (12, or 16 for an agent trained under an
+    information topology, + 3 for ``"v2v"``: :class:`platoon_env.rl.agent.AgentSpec`);
+    ``ValueError`` otherwise."""
     norm = meta.get("obs_norm")
     obs_norm = None if norm is None else ObsNormalizer(
         norm["mean"], norm["var"], norm.get("clip", 10.0), norm.get("epsilon", 1e-8))

@@ -137,6 +137,45 @@ def test_export_file_round_trip_and_staleness(tmp_path: Path) -> None:
         load_agent(tmp_path / "other.zip")
 
 
+def test_export_of_an_agent_trained_under_a_topology(tmp_path: Path) -> None:
+    """A 16-input actor whose bundle records ``topology``: the numpy agent feeds it the
+    env's 16 fields (u = bound * clip(MLP(obs))), refuses a config of another topology
+    and an actor of another width."""
+    from platoon_env import PlatoonParallelEnv
+
+    rng = np.random.default_rng(3)
+    actor = _actor(rng, [16, 8, 1], ["tanh", "identity"])
+    agent = {"action_bound": 3.0, "observation": "plain", "residual": None,
+             "residual_scale": 0.5, "topology": "predecessor_leader"}
+    meta = {"action_bound": 3.0, "obs_norm": None, "agent": agent}
+    zp = tmp_path / "plf.zip"
+    write_export(export_path(zp), actor, meta, "0" * 64)
+    cfg = make_config("leader_braking_plf")
+    pol = load_agent(export_path(zp), config=cfg)
+    env = PlatoonParallelEnv(cfg)
+    obs, _ = env.reset(seed=1)
+    pol.reset(env)
+    o = np.stack([obs[a] for a in env.possible_agents])
+    assert o.shape == (4, 16)
+    u_ref = 3.0 * np.clip(_forward(actor, o), -1.0, 1.0)
+    acts = pol.act(obs)
+    scale = cfg.u_max if cfg.action_scale == "normalized" else 1.0
+    np.testing.assert_allclose([acts[a][0] * scale for a in env.possible_agents], u_ref,
+                               rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="predecessor_leader"):
+        pol.inputs_batch(o[None, :, :12], config=make_config("leader_braking"))
+    narrow = tmp_path / "narrow.zip"
+    write_export(export_path(narrow), _actor(rng, [12, 1], ["identity"]), meta, "0" * 64)
+    with pytest.raises(ValueError, match="takes 12 inputs.*have 16"):
+        load_agent(export_path(narrow))
+
+
+def _forward(actor: MLPActor, x: np.ndarray) -> np.ndarray:
+    """The MLP written out: tanh(W0 x + b0), then W1 h + b1 (float64)."""
+    h = np.tanh(x.astype(np.float64) @ actor.weights[0].T + actor.biases[0])
+    return (h @ actor.weights[1].T + actor.biases[1]).reshape(-1)
+
+
 def test_shipped_export_is_fresh() -> None:
     """The committed .npz was exported from the committed zip. After retraining, run
     ``platoon-env export platoon_env/assets/ppo_paper_random.zip`` and commit both."""
