@@ -191,9 +191,12 @@ def test_the_core_does_not_import_baselines() -> None:
 
 
 # ---------------------------------------------------------------------- failing policies
-def test_the_reported_case_gives_error_rows() -> None:
-    """Reliability item 1: one baseline that raises (CollisionNashError on a platoon with
-    1 km gaps) used to abort the whole table."""
+def test_the_reported_case_gives_a_full_table() -> None:
+    """Reliability item 1: on a platoon with 1 km gaps the collision_nash baselines raised
+    CollisionNashError ("no stationary point found") and, before error rows, aborted the
+    whole table. Now every default baseline gives a finite row, and collision_nash_* are
+    the equilibrium nash_discrete_terminal_ca computes by another method (the error rows
+    themselves are tested with a policy that raises, below)."""
     from platoon_env.policies import default_policies
 
     cfg = PlatoonConfig(initial_state=[[4e3, 2, 0], [3e3, 2, 0], [2e3, 2, 0], [1e3, 2, 0],
@@ -201,20 +204,16 @@ def test_the_reported_case_gives_error_rows() -> None:
     names = default_policies(include_rl=False)
     table = evaluate(names, [cfg], range(2))
     assert [r["policy"] for r in table.rows] == names
-    failed = {r["policy"] for r in table.errors}
-    assert failed and all(n.startswith("collision_nash") for n in failed)
-    for r in table.errors:
-        assert r["error_type"] == "CollisionNashError"
-        assert r["error_stage"] == "rollout" and r["error_seed"] is None
-        assert r["scenario"] == cfg.name and r["error_message"]
-        assert all(math.isnan(r[c]) for c in METRIC_COLUMNS + ("J_1", "nash_conv"))
+    assert table.errors == []
     for r in table.rows:
-        if r["policy"] not in failed:
-            assert "error_type" not in r and math.isfinite(r["J_sum"]), r["policy"]
-    ok = table.row("nash_discrete")
-    assert ok["seeds"] == 1 and abs(ok["nash_conv"]) < 1e-6 * ok["J_sum"]
-    md = format_markdown(table)
-    assert "CollisionNashError" in md and "error_message" in md.splitlines()[0]
+        assert "error_type" not in r and math.isfinite(r["J_sum"]), r["policy"]
+    for variant in ("", "_absolute", "_relative"):
+        ca = table.row("collision_nash_terminal" + variant)
+        ref = table.row("nash_discrete_terminal_ca" + variant)
+        assert ca["J_sum"] == pytest.approx(ref["J_sum"], rel=1e-9), variant
+        assert ca["min_gap"] == pytest.approx(ref["min_gap"], rel=1e-6), variant
+    ok = table.row("collision_nash_terminal")
+    assert ok["seeds"] == 1 and abs(ok["nash_conv"]) < 1e-9 * ok["J_sum"]
 
 
 class _FailsOnSecondEpisode:
