@@ -241,3 +241,39 @@ def test_theorems_need_the_leaders_lag_unless_it_is_steady() -> None:
                 cls(bad)
         cls(cfg)  # the steady leader's lag never acts: accepted
         cls(forced.replace(leader_tau=0.5))  # a forced leader on the followers' lag
+
+
+def test_the_leader_lag_guard_names_the_followers_lag_with_one_follower() -> None:
+    """The guard's message gives the followers' lag tau[0], also for a single follower."""
+    cfg = paper_example(n_followers=1, dt=0.1, leader_tau=0.3)
+    forced = cfg.replace(leader_accel=[-1.0] * cfg.n_steps)
+    for cls in (PaperNash, PaperEstimatedNash, PaperEstimatedNashTimeVarying):
+        with pytest.raises(ValueError, match=r"needs leader_tau == tau \(got 0.3 != 0.5\)"):
+            cls(forced)
+
+
+def test_paper_plans_are_continuous_time_predictions() -> None:
+    """Theorems 1 and 2 are continuous-time results: their plans say so (ExpPlan's
+    time_model is what its predictions describe)."""
+    cfg = paper_example(dt=0.1)
+    for cls in CLOSED_FORM:
+        pol = cls(cfg)
+        env = PlatoonParallelEnv(cfg)
+        env.reset(seed=0)
+        pol.reset(env)
+        assert pol.plan.time_model == "continuous"
+
+
+def test_time_varying_step_averages_default_to_four_gauss_legendre_nodes() -> None:
+    """The inputs sent are n_quad-point Gauss-Legendre step averages, n_quad = 4 by
+    default (documented); 5 nodes give inputs ~5e-6 m/s^2 away, so the test can tell."""
+    cfg = paper_example(dt=0.1)
+    tables = []
+    for kw in ({}, {"n_quad": 4}, {"n_quad": 5}):
+        pol = PaperEstimatedNashTimeVarying(cfg, precise=True, **kw)
+        env = PlatoonParallelEnv(cfg)
+        env.reset(seed=0)
+        pol.reset(env)
+        tables.append(pol.predicted_inputs())
+    np.testing.assert_array_equal(tables[0], tables[1])
+    assert np.abs(tables[0] - tables[2]).max() > 1e-7
