@@ -146,6 +146,14 @@ def _names(module: str, func: str, *numbers: int) -> tuple[str, ...]:
 
 _DYN, _NC, _BR = "platoon_env.dynamics", "platoon_env.nashconv", "platoon_env.best_response"
 _RO = "platoon_env.best_response.xǁRunningObjectiveǁ"
+_PB, _PN, _PE = "baselines.paper.xǁ_PaperBaseǁ", "baselines.paper.xǁPaperNashǁ", \
+    "baselines.paper.xǁPaperEstimatedNashǁ"
+_TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.paper.xǁ_TVPlanǁ"
+
+
+def _in(cls: str, *funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
+    return tuple(f"{cls}{f}__mutmut_{n}" for f, n in funcs_numbers)
+
 EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a cast the next operation repeats (expA hands tau and s to lag_entries, which casts "
     "them, and `out[..., 0, 1] = s` casts on assignment; input_response's s only reaches "
@@ -163,10 +171,25 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         *_names(_DYN, "cross_gramian", 25), *_names(_DYN, "gramian_batch", 51)),
     "a Taylor polynomial of degree 19 instead of 18, whose truncation is already below "
     "1e-22": _names(_DYN, "expm_batch", 48),
-    "a float64 cast of what is float64 already (inputs are cast on entry; scipy returns "
-    "float64)": (*_names(_DYN, "expm_batch", 58, 60), *_names(_BR, "_terminal_states", 7, 9),
-                 *_names(_BR, "best_response", 68, 70, 222, 224),
-                 f"{_RO}_corr__mutmut_24", f"{_RO}_corr__mutmut_26"),
+    "a float64 cast of what is float64 already (inputs are cast on entry, the env's state "
+    "and every model table are float64, scipy returns float64)": (
+        *_names(_DYN, "expm_batch", 58, 60), *_names(_BR, "_terminal_states", 7, 9),
+        *_names(_BR, "best_response", 68, 70, 222, 224),
+        f"{_RO}_corr__mutmut_24", f"{_RO}_corr__mutmut_26",
+        *_names("baselines.paper", "_risk", 5, 7),
+        *_in(_PB, ("__init__", 29), ("__init__", 31), ("_plan_from_lambda", 30),
+             ("_plan_from_lambda", 32), ("grid_offsets", 2), ("grid_offsets", 4)),
+        *_in(_PN, ("predicted_terminal_error", 2), ("predicted_terminal_error", 4),
+             ("published_error_trajectory", 25), ("published_error_trajectory", 27),
+             ("corrected_error_trajectory", 14), ("corrected_error_trajectory", 16)),
+        *_in(_PE, ("predicted_terminal_error", 2), ("predicted_terminal_error", 4),
+             ("published_error_trajectory", 4), ("published_error_trajectory", 6),
+             ("corrected_error_trajectory", 10), ("corrected_error_trajectory", 12)),
+        *_in(_TP, ("__init__", 5), ("__init__", 7), ("inputs", 2), ("inputs", 4),
+             ("terminal_error", 2), ("terminal_error", 4)),
+        *_in(_TV, ("xi_at", 26), ("xi_at", 28), ("published_error_trajectory", 21),
+             ("published_error_trajectory", 23), ("predicted_effort", 25),
+             ("predicted_effort", 27))),
     "shape[-2] for shape[-1] of a square matrix": _names(_DYN, "expm_batch", 8),
     "the bound of an empty offset array: the loops run on empty arrays, (0, 3, 3) either "
     "way": _names(_DYN, "gramian_batch", 35),
@@ -186,7 +209,22 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "`<=` for `<` against a threshold or a previous best that is never met with equality "
     "(a float gradient norm exactly 1e-7; two starts with bit-equal J)":
         _names(_BR, "best_response", 213, 217),
-    "an attribute no method reads (RunningObjective.effort)": (f"{_RO}__init____mutmut_2",),
+    "an attribute no code reads (RunningObjective.effort; the paper controllers' A, B and "
+    "_t0; _TVPlan.x_start)": (f"{_RO}__init____mutmut_2",
+                              *_in(_PB, ("__init__", 21), ("__init__", 35), ("__init__", 36)),
+                              *_in(_TP, ("__init__", 3), ("__init__", 4))),
+    "one more row of Psi(m dt) (m = 0..K+1) than any index reads (m <= K)":
+        _in(_PB, ("__init__", 33)),
+    "\"\" for None in caches that reset() sets to None before anything reads them":
+        _in(_TV, ("__init__", 35), ("__init__", 36)),
+    "the span of a plan, which _TVPlan clips to the horizon (k_end = min(K, k0 + span)); "
+    "the `or` branch of a re-solve is never taken (re-solves need resolve_every)":
+        _in(_TV, ("_make_plan", 7), ("_make_plan", 10)),
+    "9 Gauss-Legendre nodes a step instead of 8 for the predicted trajectory and effort: "
+    "6e-13 relative (paper_example, dt = 0.1), below what solve_ivp checks them to":
+        _in(_TV, ("_fine_nodes", 5)),
+    "the sign of a quantity that is squared (u = -sum xi in the effort)":
+        _in(_TV, ("predicted_effort", 17)),
     "a longer FFT (3^ceil(log2 2K) or 2^ceil(log2 3K) >= 2K points): the zero-padded "
     "linear convolution is the same to rounding":
         (f"{_RO}__init____mutmut_7", f"{_RO}__init____mutmut_11"),
