@@ -151,6 +151,9 @@ _PB, _PN, _PE = "baselines.paper.xǁ_PaperBaseǁ", "baselines.paper.xǁPaperNash
 _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.paper.xǁ_TVPlanǁ"
 
 
+_NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
+
+
 def _in(cls: str, *funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
     return tuple(f"{cls}{f}__mutmut_{n}" for f, n in funcs_numbers)
 
@@ -177,6 +180,7 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         *_names(_BR, "best_response", 68, 70, 222, 224),
         f"{_RO}_corr__mutmut_24", f"{_RO}_corr__mutmut_26",
         *_names("baselines.paper", "_risk", 5, 7),
+        *_names(_NS, "solve_open_loop_nash", 171, 173),
         *_in(_PB, ("__init__", 29), ("__init__", 31), ("_plan_from_lambda", 30),
              ("_plan_from_lambda", 32), ("grid_offsets", 2), ("grid_offsets", 4)),
         *_in(_PN, ("predicted_terminal_error", 2), ("predicted_terminal_error", 4),
@@ -190,6 +194,16 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         *_in(_TV, ("xi_at", 26), ("xi_at", 28), ("published_error_trajectory", 21),
              ("published_error_trajectory", 23), ("predicted_effort", 25),
              ("predicted_effort", 27))),
+    "L enters only multiplied by lead, which is 0 without know_leader":
+        _names(_NS, "solve_open_loop_nash", 27),
+    "ExactNash's default time_model is \"discrete\" already": (
+        "baselines.nash.xǁDiscreteNashǁ__init____mutmut_4",),
+    "the warm start of a terminal-CA re-solve dropped, computed where solve_open_loop_nash "
+    "ignores it (collision off) or the full multi-start run beside it: the same "
+    "equilibrium, more work (the full search is what the warm start is checked against)": (
+        *_names(_NS, "solve_open_loop_nash", 122),
+        *_in(_EN, ("_make_plan", 2), ("_make_plan", 4), ("_make_plan", 5), ("_make_plan", 7),
+             ("_make_plan", 16), ("_make_plan", 24))),
     "shape[-2] for shape[-1] of a square matrix": _names(_DYN, "expm_batch", 8),
     "the bound of an empty offset array: the loops run on empty arrays, (0, 3, 3) either "
     "way": _names(_DYN, "gramian_batch", 35),
@@ -197,12 +211,15 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "stops at the cap (none does; the cap itself is tested with maxiter=1)":
         (*_names(_NC, "nash_conv", 2), *_names(_BR, "best_response", 1)),
     "a start of a local search changed or dropped (the realised inputs' start of the "
-    "terminal and running best responses): the result changes only where that start lies "
-    "in a better basin than every other start; none found (300 random paper_random "
+    "terminal and running best responses; a terminal-CA re-solve warm-started from another "
+    "vehicle's or the previous episode's terminal error): the result changes only where "
+    "that start lies in a better basin than every other start; none found (300 random "
+    "paper_random "
     "terminal-CA problems, mu 1-1e4, eps 1e-4-0.1; running CA: the running-CA and discrete "
     "Nash on paper_random seeds 0-1, a follower ahead of its predecessor with mu up to 1e4: "
     "every start reaches the same minimum)":
-        _names(_BR, "best_response", 113, 114, 116, 117, 118, 123, 148),
+        (*_names(_BR, "best_response", 113, 114, 116, 117, 118, 123, 148),
+         *_names(_NS, "solve_open_loop_nash", 134), *_in(_EN, ("_make_plan", 6))),
     "another scipy quasi-Newton method (BFGS when method is None or omitted) or a larger "
     "L-BFGS memory (maxcor 31): the same minimum to the tests' tolerances":
         _names(_BR, "best_response", 195, 201, 206),
