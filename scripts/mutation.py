@@ -59,7 +59,7 @@ CORE: dict[str, list[str]] = {
     "baselines/paper.py": ["tests/test_baselines_paper.py"],
     "baselines/nash.py": ["tests/test_baselines_nash.py"],
     "platoon_env/vector.py": ["tests/test_vector.py", "tests/test_information.py"],
-    "platoon_env/rl/vec_env.py": ["tests/test_vector.py"],
+    "platoon_env/rl/vec_env.py": ["tests/test_vector.py", "tests/test_information.py"],
 }
 #: Selected in every session: the tests written against the survivors of earlier runs.
 KILLERS = ["tests/test_mutation_killers.py"]
@@ -152,6 +152,7 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 
 
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
+_SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
 
 
 def _in(cls: str, *funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
@@ -163,7 +164,25 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "expA)": (*_names(_DYN, "expA", 7, 9, 11, 13), *_names(_DYN, "input_response", 4, 6)),
     "numpy takes any negative size in reshape as the unknown one (reshape(-2) == "
     "reshape(-1))": (*_names(_DYN, "input_response", 8), *_names(_DYN, "gramian_batch", 8),
-                     *_names(_DYN, "zoh_batch", 27)),
+                     *_names(_DYN, "zoh_batch", 27),
+                     *_in(_SB, ("step_wait", 15), ("_fill_terminal_infos", 10),
+                          ("_fill_terminal_infos", 17), ("_fill_terminal_infos", 29),
+                          ("_set_reset_infos", 7))),
+    "the core never truncates (sim.step's truncated is all False) and every ended row is "
+    "terminated, so truncated & ~terminated, truncated | ~terminated and truncated & "
+    "terminated are all False there": _in(_SB, ("_fill_terminal_infos", 3),
+                                          ("_fill_terminal_infos", 4)),
+    "fresh OS entropy either way (generate_state(2)[0] or (1)[0] of an unseeded "
+    "SeedSequence)": _in(_SB, ("seed", 5)),
+    "batch.seed treats None and a list of Nones alike (each platoon keeps its generator, "
+    "a fresh one where it has none)": _in(_SB, ("reset", 9)),
+    "reset() resets every platoon: rows = np.arange(B) is what None means":
+        _in(_SB, ("reset", 21)),
+    "i = 0 compares the first vehicle's start with itself (`x is first`); a shared start "
+    "checked B times instead of once gives the same (B, N+1, 3) array":
+        _in(_SB, ("_platoon_starts", 9), ("_platoon_starts", 38)),
+    "an assertion that holds either way (both are set whenever rows are reset)":
+        _in(_SB, ("step_wait", 24)),
     "one halving or squaring more than needed: W(2h) = e^{hA} W(h) e^{hA^T} + W(h) and "
     "e^{2X} = (e^X)^2 are exact, so only rounding changes": (
         *_names(_DYN, "cross_gramian", 15, 30), *_names(_DYN, "gramian_batch", 41, 56),
@@ -210,6 +229,10 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a default L-BFGS cap of 3001 instead of 3000: differs only for a best response that "
     "stops at the cap (none does; the cap itself is tested with maxiter=1)":
         (*_names(_NC, "nash_conv", 2), *_names(_BR, "best_response", 1)),
+    "killed outside mutmut, not under it: stacklevel=3 for 2; mutmut's trampoline adds two "
+    "frames (the trampoline and its wrapper, both in trampoline.py), so the warning's file "
+    "is the same, but a plain run of test_sb3_options_per_vehicle_and_warnings fails "
+    "(checked by planting stacklevel=3 in a copy of HEAD)": _in(_SB, ("reset", 20)),
     "a start of a local search changed or dropped (the realised inputs' start of the "
     "terminal and running best responses; a terminal-CA re-solve warm-started from another "
     "vehicle's or the previous episode's terminal error): the result changes only where "
