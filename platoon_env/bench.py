@@ -17,9 +17,11 @@ Suites (``platoon-env bench [SUITE] ...``; ``scripts/benchmark.py`` and
      the same sizes (the faster of two layouts). Target >= 25 % of the floor's rate.
   3. The same VectorEnv against VMAS ``simple_spread`` on the CPU (4 agents, same batch,
      one torch thread). Target >= 20x.
-  4. The cost per vehicle-step of the VectorEnv at a fixed batch, N from 16 to 4096:
-     max / min within 1.5x. ``--scaling-batch`` takes several batches: the first carries
-     the target, the others are shown beside it as (info) rows.
+  4. The cost per vehicle-step of the VectorEnv at a fixed batch (256 platoons,
+     :data:`SCALING_BATCHES`), N from 16 to 4096: max / min within 1.5x.
+     ``--scaling-batch`` takes several batches: the first carries the target, the
+     others (by default 64, the batch of the runs before 2026-12-18) are shown beside it
+     as (info) rows.
   5. Peak RSS of the B = 16384 run in a subprocess of its own. Target < 300 MB.
   6. (info) the SB3 VecEnv (one follower per sub-env) against the VectorEnv.
 

@@ -371,8 +371,8 @@ def test_float_path_functions_equal_the_batched_core(name: str) -> None:
 @pytest.mark.parametrize("name", list(PARITY_CONFIGS))
 def test_blocked_step_equals_the_unblocked_step(name: str) -> None:
     """The step run block after block (sim.STEP_BLOCK_VEHICLES) gives the bits of one
-    block over the whole batch: blocks of one platoon, of two, of three with one left
-    over, the default; states of the core's layout and C-contiguous copies; platoons at
+    block over the whole batch: 7 platoons in blocks of one; of 2, 2, 2 and 1; of 4 and
+    3; the default (one block); states of the core's layout and C-contiguous copies; platoons at
     different steps; whole episodes, through the end step, with collisions (the inputs
     are large enough that some platoon collides in every config)."""
     cfg = _config(**PARITY_CONFIGS[name])

@@ -588,9 +588,9 @@ BLOCK_CASES: dict[str, tuple[str, dict[str, Any]]] = {
 def test_blocked_core_leaves_every_output_unchanged(
         case: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Two PlatoonVectorEnvs seeded alike, one stepping its core in one block, one in
-    blocks of one, two and three platoons (sim.STEP_BLOCK_VEHICLES, switched step by
-    step): observations, rewards, flags, infos and the core states equal exactly, over
-    several episodes with their autoresets."""
+    blocks (sim.STEP_BLOCK_VEHICLES, switched step by step: 5 blocks of one platoon;
+    3 and 2 platoons; 2, 2 and 1): observations, rewards, flags, infos and the core
+    states equal exactly, over several episodes with their autoresets."""
     from platoon_env import sim
 
     name, extra = BLOCK_CASES[case]
@@ -604,7 +604,7 @@ def test_blocked_core_leaves_every_output_unchanged(
         a = _actions(rng, (B, cfg.n_followers))
         monkeypatch.setattr(sim, "STEP_BLOCK_VEHICLES", B * n1)
         expected = one.step(a)
-        monkeypatch.setattr(sim, "STEP_BLOCK_VEHICLES", [1, 2 * n1, 3 * n1 + 2][k % 3])
+        monkeypatch.setattr(sim, "STEP_BLOCK_VEHICLES", [1, 2 * n1, n1 + 2][k % 3])
         out = blocked.step(a)
         assert data_equivalence(out, expected, exact=True)
         for x, y in zip(blocked.sim_state, one.sim_state, strict=True):
