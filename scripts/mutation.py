@@ -243,9 +243,8 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "every start reaches the same minimum)":
         (*_names(_BR, "best_response", 113, 114, 116, 117, 118, 123, 148),
          *_names(_NS, "solve_open_loop_nash", 134), *_in(_EN, ("_make_plan", 6))),
-    "another scipy quasi-Newton method (BFGS when method is None or omitted) or a larger "
-    "L-BFGS memory (maxcor 31): the same minimum to the tests' tolerances":
-        _names(_BR, "best_response", 195, 201, 206),
+    "a larger L-BFGS memory (maxcor 31): the same minimum to the tests' tolerances":
+        _names(_BR, "best_response", 206),
     "`<=` for `<` against a threshold or a previous best that is never met with equality "
     "(a float gradient norm exactly 1e-7; two starts with bit-equal J)":
         _names(_BR, "best_response", 213, 217),
