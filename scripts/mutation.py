@@ -229,7 +229,7 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a default L-BFGS cap of 3001 instead of 3000: differs only for a best response that "
     "stops at the cap (none does; the cap itself is tested with maxiter=1)":
         (*_names(_NC, "nash_conv", 2), *_names(_BR, "best_response", 1)),
-    "killed outside mutmut, not under it: stacklevel=3 for 2; mutmut's trampoline adds two "
+    "killed outside mutmut, not under it (stacklevel=3 for 2): mutmut's trampoline adds two "
     "frames (the trampoline and its wrapper, both in trampoline.py), so the warning's file "
     "is the same, but a plain run of test_sb3_options_per_vehicle_and_warnings fails "
     "(checked by planting stacklevel=3 in a copy of HEAD)": _in(_SB, ("reset", 20)),
