@@ -133,7 +133,9 @@ def _differences(x: F64, d: F64) -> None:
 
 
 def _component_differences(S: F64, d: F64) -> None:
-    """:func:`_differences` from the component rows S (3, B (N+1)) of the states."""
+    """:func:`_differences` from rows S (R, B (N+1)) on the flat vehicle axis (the
+    components of the states, and in the step the scaled accelerations of
+    :func:`_scaled_accelerations` beside them: one call for all R rows)."""
     d[:, -1] = 0.0
     np.subtract(S[:, :-1], S[:, 1:], out=d[:, :-1])
 
@@ -145,44 +147,47 @@ def _uniform_step(k: NDArray[np.int64]) -> int | None:
     return k0 if k.shape[0] == 1 or not np.count_nonzero(k != k0) else None
 
 
-def _free_into(model: Model, x: F64, k: NDArray[np.int64], k0: int | None, y_p: F64,
-               y_v: F64, out: F64) -> None:
-    """Fill out (3, B (N+1)) with the free-response errors on the flat axis, from the gap
-    errors ``y_p`` = d_0 - spacing and ``y_v`` = d_1 (flat, as :func:`_differences`):
-    yhat_i = e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i, the error at T
-    if no vehicle applied any more input. With e^{sA} = [[1, s, c0], [0, 1, c1],
-    [0, 0, c2]] per vehicle (``dynamics.expA``), s = T - t_k::
-
-        yhat_p = (y_p + s y_v) + (c0_{i-1} a_{i-1} - c0_i a_i)
-        yhat_v = y_v + (c1_{i-1} a_{i-1} - c1_i a_i),   yhat_a = c2_{i-1} a_{i-1} - c2_i a_i
-
-    ``k0``: the step of every platoon (:func:`_uniform_step`), or None.
-    """
-    B, n1 = x.shape[0], x.shape[1]
-    M = B * n1
+def _scaled_accelerations(model: Model, a: F64, k: NDArray[np.int64], k0: int | None,
+                          out: F64) -> F64 | float:
+    """Fill out (3, B, N+1) with c_r a per vehicle (r = 0, 1, 2), the acceleration terms
+    of the free response e^{sA} x (``dynamics.expA``: e^{sA} = [[1, s, c0], [0, 1, c1],
+    [0, 0, c2]] per vehicle) from the accelerations ``a`` (B, N+1) at the steps ``k``,
+    s = T - t_k; returns s (a float, or per flat vehicle (B (N+1),)). ``k0``: the step of
+    every platoon (:func:`_uniform_step`), or None."""
     K = model.n_steps
-    a = x[:, :, 2]  # (B, N+1) view
-    ca = np.empty((3, B, n1))  # c_r a per vehicle, r = 0, 1, 2
     if k0 is not None:  # one row of the table for every platoon
         k0 = min(k0, K)
         s: F64 | float = model.config.horizon - model.config.dt * k0 if k0 < K else 0.0
         c = model.free_group[k0]  # (3, n_g)
         if model.n_groups == 1:  # one lag: one coefficient per row
-            np.multiply(c[:, 0, None, None], a, out=ca)
+            np.multiply(c[:, 0, None, None], a, out=out)
         else:
-            np.multiply(c[:, model.gidx][:, None, :], a, out=ca)
-    else:
-        kk = np.minimum(k, K)
-        s = np.repeat(np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk), n1)
-        np.multiply(model.free_rows(kk).transpose(1, 0, 2), a, out=ca)
-    caf = ca.reshape(3, M)
-    out[:, -1] = 0.0
-    np.subtract(caf[:, :-1], caf[:, 1:], out=out[:, :-1])  # c_{i-1} a_{i-1} - c_i a_i
-    t = caf[0]  # reused
-    np.multiply(s, y_v, out=t)
-    np.add(y_p, t, out=t)
-    np.add(t, out[0], out=out[0])
-    np.add(y_v, out[1], out=out[1])
+            np.multiply(c[:, model.gidx][:, None, :], a, out=out)
+        return s
+    kk = np.minimum(k, K)
+    s = np.repeat(np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk),
+                  a.shape[1])
+    np.multiply(model.free_rows(kk).transpose(1, 0, 2), a, out=out)
+    return s
+
+
+def _predict(F: F64, s: F64 | float) -> None:
+    """The free-response errors in rows 3-5 of F (R >= 8, B (N+1)), which hold the
+    differences c_{i-1} a_{i-1} - c_i a_i of :func:`_scaled_accelerations` (flat, as
+    :func:`_differences`), with the gap errors y_p in row 0 and y_v = d_1 in row 1:
+    yhat_i = e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i, the error at T
+    if no vehicle applied any more input::
+
+        yhat_p = (y_p + s y_v) + (c0_{i-1} a_{i-1} - c0_i a_i)
+        yhat_v = y_v + (c1_{i-1} a_{i-1} - c1_i a_i),   yhat_a = c2_{i-1} a_{i-1} - c2_i a_i
+
+    Row 7 (time to go, written after) is the scratch row of y_p + s y_v, so that rows
+    (7, 1) are added to rows (3, 4) in one call.
+    """
+    t = F[7]
+    np.multiply(s, F[1], out=t)
+    np.add(F[0], t, out=t)
+    np.add(F[7:0:-6], F[3:5], out=F[3:5])  # (y_p + s y_v, y_v) + the differences
 
 
 def _followers(F: F64, B: int, n1: int, dtype: Any = np.float64) -> Any:
@@ -201,15 +206,14 @@ def _followers_into(F: F64, out: NDArray[Any]) -> None:
 
 
 def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
-    """yhat of :func:`_free_into` as (B, N, 3), C-contiguous (einsum's reduction order,
+    """yhat of :func:`_predict` as (B, N, 3), C-contiguous (einsum's reduction order,
     in the terminal cost, depends on the memory layout)."""
     B, n1 = x.shape[0], x.shape[1]
-    d = np.empty((3, B * n1))
-    _differences(x, d)
+    d = np.empty((8, B * n1))  # rows 0-7 of the observation fields (:func:`_predict`)
+    s = _state_differences(model, x, k, _uniform_step(k), d)
     np.subtract(d[0], _tiled(model, B)["spacing"], out=d[0])
-    yhat = np.empty((3, B * n1))
-    _free_into(model, x, k, _uniform_step(k), d[0], d[1], yhat)
-    return _followers(yhat, B, n1)
+    _predict(d, s)
+    return _followers(d[3:6], B, n1)
 
 
 def free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
@@ -329,7 +333,7 @@ class _StepOut(NamedTuple):
     ``collision_cost`` and ``penalty`` only where the config accumulates them."""
 
     u: F64  # (B, N+1) applied inputs
-    reward: F64  # (B, N) this step's cost, negated in place into the reward
+    reward: F64  # (B, N) minus this step's cost (effort, running term, penalty)
     effort: F64  # (B, N)
     collision_cost: F64 | None  # (B, N), running collision avoidance only
     penalty: F64 | None  # (B, N), collision penalty > 0 only
@@ -354,8 +358,11 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
         at_end = np.zeros(B, dtype=bool)
         if any_end:
             at_end[:] = True
-    X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
-    x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
+    # rows 0-2: the new state's position, velocity and acceleration rows; 3-5: the
+    # step's scratch beside them (the products of _propagate, then the scaled
+    # accelerations, whose differences are taken with the states' in one call)
+    X = np.empty((6, B, n1))
+    x_new = X[:3].transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
     running, penalised = cfg.collision_avoidance == "running", cfg.collision_penalty > 0
     rows = np.empty((3 + running + penalised, B, n))  # the (B, N) float outputs
     flags = np.empty((2, B, n), dtype=bool)
@@ -419,55 +426,60 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
                 obs: NDArray[np.float32] | None) -> None:
     """The elementwise part of :func:`step` for one block of platoons: ``state``,
     ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
-    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o``, ``F`` (the
-    observation fields, or None) and ``obs`` (their float32 observations, or None) are
-    the block's rows of the outputs, filled here. The reward is left as minus the step's
-    cost (effort, running collision term, penalty); the terminal cost and the shaping
-    potential are added on the whole batch."""
+    (6, B, N+1) (the new states' component rows and the scratch rows beside them,
+    :func:`_propagate`), ``o``, ``F`` (the observation fields, or None) and ``obs``
+    (their float32 observations, or None) are the block's rows of the outputs, filled
+    here. The reward is left as minus the step's cost (effort, running collision term,
+    penalty), formed negated: -(c_1 + c_2) = -c_1 - c_2 and e - (-c) = e + c bit for
+    bit; the terminal cost and the shaping potential are added on the whole batch."""
     cfg = model.config
     dt = cfg.dt
     K = model.n_steps
-    B = state.x.shape[0]
+    B, n1 = state.x.shape[0], state.x.shape[1]
     u = o.u
     if k0 is None:
         u[:, 0] = model.leader_u[np.minimum(state.k, K - 1)]
     else:
         u[:, 0] = model.leader_u[min(k0, K - 1)]
     u[:, 1:] = u_followers
-    S = X.reshape(3, -1)  # a view: each component's block of rows is contiguous
-    _propagate(model, state.x, u, S)
-    x_new = X.transpose(1, 2, 0)
-    step_cost = o.reward  # this block's own rows
+    Y = X.reshape(6, -1)  # a view: each row's block of platoons is contiguous
+    _propagate(model, state.x, u, Y)
+    x_new = X[:3].transpose(1, 2, 0)
+    reward = o.reward  # this block's own rows
     if cfg.effort == "absolute":  # u_i^2 of game.effort_rate, on the contiguous inputs
-        np.multiply(u_followers, u_followers, out=step_cost)
+        np.multiply(u_followers, u_followers, out=reward)
     else:
-        step_cost[...] = game.effort_rate(u, cfg.effort)
-    np.multiply(dt, step_cost, out=step_cost)
-    np.add(state.effort, step_cost, out=o.effort)
+        reward[...] = game.effort_rate(u, cfg.effort)
+    np.multiply(-dt, reward, out=reward)
+    np.subtract(state.effort, reward, out=o.effort)
     if o.collision_cost is not None:  # running collision avoidance (elementwise)
         y_old = game.errors(state.x, model.spacing)
         y_new = game.errors(x_new, model.spacing)
         c_old = game.collision_term(y_old, model.spacing, model.safe, model.mu, cfg.epsilon)
         c_new = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
         run = 0.5 * dt * (c_old + c_new)
-        np.add(step_cost, run, out=step_cost)
+        np.subtract(reward, run, out=reward)
         np.add(state.collision_cost, run, out=o.collision_cost)
 
-    positions = x_new[:, :, 0]  # (B, N+1), contiguous rows
-    g = np.subtract(positions[:, :-1], positions[:, 1:])  # gaps p_{i-1} - p_i (B, N)
+    if F is not None:  # the observation fields of the new state, whose row 0 holds the gaps
+        k1 = None if k0 is None else k0 + 1
+        s = _scaled_accelerations(model, X[2], k_new, k1, X[3:6])
+        _component_differences(Y, F[0:6])
+        g = F[0].reshape(B, n1)[:, :-1].copy()  # gaps p_{i-1} - p_i (B, N)
+    else:
+        positions = X[0]  # (B, N+1), contiguous rows
+        g = np.subtract(positions[:, :-1], positions[:, 1:])  # gaps p_{i-1} - p_i (B, N)
     in_coll = np.less(g, _tiled(model, B)["safe_followers"], out=o.in_collision)  # g < r_i
     np.minimum(state.min_gap, g, out=o.min_gap)
     if o.penalty is not None:
         pen = cfg.collision_penalty * (in_coll & ~state.in_collision)
-        np.add(step_cost, pen, out=step_cost)
+        np.subtract(reward, pen, out=reward)
         np.add(state.penalty, pen, out=o.penalty)
     np.logical_or(state.collided, in_coll, out=o.collided)
-    if F is not None:  # the observation fields of the new state
-        _component_differences(S, F[0:3])
-        _fields(model, x_new, k_new, u, F, None if k0 is None else k0 + 1)
+    if F is not None:
+        _fields(model, F, s, k_new, k1, u)
         if obs is not None:
             _followers_into(F, obs)
-    np.negative(step_cost, out=step_cost)
 
 
 class _FlatCoefficients(NamedTuple):
@@ -475,23 +487,22 @@ class _FlatCoefficients(NamedTuple):
     columns) when every vehicle has the same lag, else tiled over the flat axis."""
 
     dt: float
-    aa: F64 | float  # () or (B (N+1),)
-    a_rows: F64  # (2, 1) or (2, B (N+1)): pa, va
+    a_rows: F64  # (3, 1) or (3, B (N+1)): pa, va, aa
     u_rows: F64  # (3, 1) or (3, B (N+1)): pu, vu, au
 
 
-def _propagate(model: Model, x: F64, u: F64, O: F64) -> None:
+def _propagate(model: Model, x: F64, u: F64, Y: F64) -> None:
     """:func:`platoon_env.dynamics.propagate` on the flat (B (N+1),) vehicle axis, the
     same arithmetic in the same order::
 
         p' = ((p + dt v) + pa a) + pu u,   v' = (v + va a) + vu u,   a' = aa a + au u
 
-    (the a and u terms of the three rows in one call each), written into ``O``
-    (3, B (N+1)): the position, velocity and acceleration rows behind the states
-    :func:`step` returns (a transposed (B, N+1, 3) view of contiguous (3, B, N+1) rows,
-    :func:`_components`): the next step, the differences and the prediction read them
-    without strides. Values, shapes and indexing are those of any (B, N+1, 3) array; a
-    copy is C-contiguous again.
+    (the a and u terms of the three rows in one call each), written into rows 0-2 of
+    ``Y`` (6, B (N+1)), whose rows 3-5 are scratch: the position, velocity and
+    acceleration rows behind the states :func:`step` returns (a transposed (B, N+1, 3)
+    view of contiguous (3, B, N+1) rows, :func:`_components`): the next step, the
+    differences and the prediction read them without strides. Values, shapes and
+    indexing are those of any (B, N+1, 3) array; a copy is C-contiguous again.
     """
     B, n1 = x.shape[0], x.shape[1]
     M = B * n1
@@ -501,12 +512,13 @@ def _propagate(model: Model, x: F64, u: F64, O: F64) -> None:
         p, v, a = (x[:, :, j].reshape(M) for j in range(3))
     else:
         p, v, a = S
+    O = Y[0:3]
     np.multiply(c.dt, v, out=O[0])
     np.add(p, O[0], out=O[0])  # p + dt v
     O[1] = v
-    np.multiply(c.aa, a, out=O[2])  # aa a
-    np.add(O[:2], np.multiply(c.a_rows, a), out=O[:2])  # + pa a, + va a
-    np.add(O, np.multiply(c.u_rows, u.reshape(M)), out=O)  # + pu u, + vu u, + au u
+    np.multiply(c.a_rows, a, out=Y[4:1:-1])  # pa a, va a into rows 4, 3; aa a into row 2
+    np.add(O[:2], Y[4:2:-1], out=O[:2])  # + pa a, + va a
+    np.add(O, np.multiply(c.u_rows, u.reshape(M), out=Y[3:6]), out=O)  # + pu u, + vu u, + au u
 
 
 def _coefficients(model: Model, B: int) -> _FlatCoefficients:
@@ -516,15 +528,14 @@ def _coefficients(model: Model, B: int) -> _FlatCoefficients:
     if c is None:
         co = model.coeffs
         if all(bool(np.all(a == a[0])) for a in co[1:]):  # one lag: its floats
-            c = _FlatCoefficients(co.dt, float(co.aa[0]),
-                                  np.array([[co.pa[0]], [co.va[0]]], dtype=float),
+            c = _FlatCoefficients(co.dt,
+                                  np.array([[co.pa[0]], [co.va[0]], [co.aa[0]]], dtype=float),
                                   np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float))
         else:
             def tile(*rows: F64) -> F64:
                 return np.stack([np.tile(r, B) for r in rows])
 
-            c = _FlatCoefficients(co.dt, np.tile(co.aa, B), tile(co.pa, co.va),
-                                  tile(co.pu, co.vu, co.au))
+            c = _FlatCoefficients(co.dt, tile(co.pa, co.va, co.aa), tile(co.pu, co.vu, co.au))
         model.cache[key] = c
     return c
 
@@ -550,19 +561,31 @@ def _tiled(model: Model, B: int) -> dict[str, F64]:
     return out
 
 
-def _fields(model: Model, x: F64, k: NDArray[np.int64], u_prev: F64, F: F64,
-            k0: int | None = -1) -> None:
-    """Fill the observation fields F (12, B (N+1)) of the states x at steps k, whose
-    rows 0-2 already hold the component differences (:func:`_differences`) and rows
-    9-11 the constants (:func:`fields_buffer`); ``k0``: :func:`_uniform_step` of k if
-    known."""
+def _state_differences(model: Model, x: F64, k: NDArray[np.int64], k0: int | None,
+                       d: F64) -> F64 | float:
+    """Fill rows 0-5 of d (R >= 6, B (N+1)) with the differences x_j - x_{j+1} of the
+    states x (B, N+1, 3) at the steps k (rows 0-2, :func:`_differences`) and of their
+    scaled accelerations (rows 3-5, :func:`_scaled_accelerations`, whose s it returns);
+    ``k0``: :func:`_uniform_step` of k."""
     B, n1 = x.shape[0], x.shape[1]
+    _differences(x, d[0:3])
+    ca = np.empty((3, B, n1))
+    s = _scaled_accelerations(model, x[:, :, 2], k, k0, ca)
+    _component_differences(ca.reshape(3, -1), d[3:6])
+    return s
+
+
+def _fields(model: Model, F: F64, s: F64 | float, k: NDArray[np.int64], k0: int | None,
+            u_prev: F64) -> None:
+    """Fill the observation fields F (12, B (N+1)) of states at the steps k (``k0``:
+    :func:`_uniform_step` of k), whose inputs on the previous step were u_prev (B, N+1),
+    from rows 0-5 as :func:`_state_differences` fills them (``s``: its s) and rows 9-11,
+    the constants (:func:`fields_buffer`)."""
+    B, n1 = u_prev.shape
     tiles = _tiled(model, B)
     np.subtract(F[0], tiles["safe"], out=F[6])  # safety margin p_{i-1} - p_i - r_i
     np.subtract(F[0], tiles["spacing"], out=F[0])  # gap error
-    if k0 == -1:
-        k0 = _uniform_step(k)
-    _free_into(model, x, k, k0, F[0], F[1], F[3:6])
+    _predict(F, s)
     if k0 is not None:
         F[7] = 1.0 - k0 / model.n_steps
     else:
@@ -598,8 +621,9 @@ def observe(
     """
     x = state.x
     F = fields_buffer(model, x.shape[0])
-    _differences(x, F[0:3])
-    _fields(model, x, state.k, state.u_prev, F)
+    k0 = _uniform_step(state.k)
+    s = _state_differences(model, x, state.k, k0, F)
+    _fields(model, F, s, state.k, k0, state.u_prev)
     return observation(model, state, F, info)
 
 
