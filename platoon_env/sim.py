@@ -350,24 +350,31 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     n = n1 - 1
     k0 = _uniform_step(state.k)  # the step of every platoon, or None
     k_new = state.k + 1
+    # (B,) terminated (T reached, so far), truncated (never), done: one allocation
+    ends = np.zeros((3, B), dtype=bool)
+    at_end = ends[0]
     if k0 is None:
-        at_end = k_new >= K  # (B,)
+        np.greater_equal(k_new, K, out=at_end)
         any_end = bool(np.count_nonzero(at_end))
     else:
         any_end = k0 + 1 >= K
-        at_end = np.zeros(B, dtype=bool)
         if any_end:
             at_end[:] = True
-    # rows 0-2: the new state's position, velocity and acceleration rows; 3-5: the
-    # step's scratch beside them (the products of _propagate, then the scaled
-    # accelerations, whose differences are taken with the states' in one call)
-    X = np.empty((6, B, n1))
-    x_new = X[:3].transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
+    # one allocation for the float outputs: X (6, B, N+1), whose rows 0-2 are the new
+    # state's position, velocity and acceleration rows and 3-5 the step's scratch
+    # beside them (the products of _propagate, then the scaled accelerations, whose
+    # differences are taken with the states' in one call); the inputs (B, N+1); the
+    # (B, N) rows (reward, effort, min gap, running collision term, penalty)
     running, penalised = cfg.collision_avoidance == "running", cfg.collision_penalty > 0
-    rows = np.empty((3 + running + penalised, B, n))  # the (B, N) float outputs
+    n_rows = 3 + running + penalised
+    buf = np.empty(7 * B * n1 + n_rows * B * n)
+    X = buf[:6 * B * n1].reshape(6, B, n1)
+    x_new = X[:3].transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
+    rows = buf[7 * B * n1:].reshape(n_rows, B, n)
     flags = np.empty((2, B, n), dtype=bool)
-    out = _StepOut(np.empty((B, n1)), rows[0], rows[1], rows[3] if running else None,
-                   rows[-1] if penalised else None, rows[2], flags[0], flags[1])
+    out = _StepOut(buf[6 * B * n1:7 * B * n1].reshape(B, n1), rows[0], rows[1],
+                   rows[3] if running else None, rows[-1] if penalised else None, rows[2],
+                   flags[0], flags[1])
     target = STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles
     n_blocks = min(B, max(1, round(B * n1 / target)))
     per = -(-B // n_blocks)  # platoons a block, as equal as may be
@@ -407,16 +414,15 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
 
     # T is part of the game (the terminal cost is paid at T, time to go is observed):
     # reaching it terminates the episode, it never truncates it (docs/env.md, Episode End)
-    terminated: NDArray[np.bool_] = at_end.copy() if k0 is None else at_end
+    terminated, truncated, done = ends
     if cfg.terminate_on_collision:
         terminated |= out.in_collision.any(axis=1)
-    truncated = np.zeros(B, dtype=bool)
+    done[:] = terminated  # done = terminated | truncated: the core never truncates
     new_state = SimState(  # positional (a fraction of the keywords' time), in field order:
         x_new, k_new, out.u,  # x, k, u_prev
         effort, terminal, collision_cost, penalty,
         phi, state.shaping_offset,  # potential, shaping_offset
-        out.min_gap, out.in_collision, out.collided,
-        terminated.copy(),  # done = terminated | truncated: the core never truncates
+        out.min_gap, out.in_collision, out.collided, done,
     )
     return StepResult(new_state, reward, terminated, truncated, out.u)
 

@@ -319,8 +319,10 @@ class ActionMap:
         action; rows where ``skip`` (B,) is True (platoons about to be reset, whose
         actions are ignored) may hold anything and come back as 0.
         """
-        finite = np.isfinite(a)
-        if not finite.all():
+        # the sum of the actions is finite only if every action is (a read pass, no
+        # array written); an overflowing sum of finite actions takes the full check
+        if not math.isfinite(np.add.reduce(a, axis=None)):
+            finite = np.isfinite(a)
             bad = ~finite if skip is None else ~finite & ~skip[:, None]
             if bad.any():
                 b, i = np.argwhere(bad)[0]

@@ -62,8 +62,8 @@ F64 = NDArray[np.float64]
 Bools = NDArray[np.bool_]
 
 
-#: "_key" of each info key (the mask's name), formed once.
-_MASK_KEYS = {key: "_" + key for key in INFO_KEYS}
+#: Each info key with its mask's name ("_key"), in INFO_KEYS order, formed once.
+_MASKED_KEYS = tuple((key, "_" + key) for key in INFO_KEYS)
 
 
 def _sum_in_order(r: F64) -> F64:
@@ -204,25 +204,30 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     def _infos(self, mask: Bools | None) -> dict[str, Any]:
         """Dict of (B, N) arrays; fresh copies, so that a caller's edits cannot reach
         the state (whose arrays the core may carry over from step to step). The float
-        and the boolean columns are copied in one call each, the masks filled in one
-        (each key gets its own rows of a fresh array)."""
+        and the boolean columns are copied in one call each, the masks made in one
+        (each key gets its own row of a fresh array)."""
         s = self.batch.state
         assert s is not None
         B = self.num_envs
         floats = np.concatenate((s.effort, s.terminal, s.collision_cost, s.min_gap))
         flags = np.concatenate((s.collided, self._clipped))
-        cols = {"pi": sim.pi(s), "effort": floats[:B], "terminal": floats[B:2 * B],
-                "collision_cost": floats[2 * B:3 * B], "min_gap": floats[3 * B:],
-                "collided": flags[:B], "clipped": flags[B:]}
-        values = {key: cols[key] for key in INFO_KEYS}
+        values = [sim.pi(s), floats[:B], floats[B:2 * B], floats[2 * B:3 * B],  # in the
+                  floats[3 * B:], flags[:B], flags[B:]]  # order of INFO_KEYS
+        keys = _MASKED_KEYS
         # imperfect information: what was measured, received and lost (B, N, ...)
-        values.update(self.batch.info_columns())
-        masks = np.empty((len(values), B), dtype=bool)
-        masks[...] = True if mask is None else mask
+        extra = self.batch.info_columns()
+        if extra:
+            keys = keys + tuple((key, "_" + key) for key in extra)
+            values += extra.values()
+        if mask is None:
+            masks = np.ones((len(values), B), dtype=bool)
+        else:
+            masks = np.empty((len(values), B), dtype=bool)
+            masks[...] = mask
         infos: dict[str, Any] = {}
-        for row, key in enumerate(values):  # INFO_KEYS first
-            infos[key] = values[key]
-            infos[_MASK_KEYS.get(key) or "_" + key] = masks[row]
+        for (key, mask_key), value, row in zip(keys, values, masks, strict=True):
+            infos[key] = value
+            infos[mask_key] = row
         return infos
 
     def render(self) -> tuple[Any, ...] | None:

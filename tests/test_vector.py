@@ -167,7 +167,8 @@ def test_vector_env_render_and_bad_arguments() -> None:
 @pytest.mark.parametrize("n", [1, 1000])
 def test_extreme_platoon_sizes(n: int) -> None:
     """N = 1 and N = 1000 followers: both vector envs run an episode and agree with
-    ParallelEnvs (N >= 8 also checks the in-order sum of the centralised reward)."""
+    ParallelEnvs: observations, rewards (N >= 8 also checks the in-order sum of the
+    centralised reward) and every info column under its own name."""
     cfg = PlatoonConfig(n_followers=n, horizon=0.5, dt=0.1, init_noise=(0.1, 0.1, 0.1),
                         action_scale="normalized")
     B = 2
@@ -183,7 +184,8 @@ def test_extreme_platoon_sizes(n: int) -> None:
             o, r, _, _, inf = e.step({ag: a[b, i:i + 1] for i, ag in enumerate(agents)})
             assert np.array_equal(obs[b], np.concatenate([o[ag] for ag in agents]))
             assert rew[b] == sum(r.values())
-            assert np.array_equal(infos["pi"][b], [inf[ag]["pi"] for ag in agents])
+            for key in INFO_KEYS:  # every column under its own name
+                assert np.array_equal(infos[key][b], [inf[ag][key] for ag in agents]), key
     assert obs.shape == (B, n * 12) and term.all() and not trunc.any()
 
 
