@@ -17,7 +17,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example, paper_random, sim
+from platoon_env import (
+    PlatoonConfig,
+    PlatoonParallelEnv,
+    game,
+    paper_example,
+    paper_random,
+    sim,
+)
 from platoon_env.batch import PlatoonBatch, check_initial_states
 from platoon_env.model import model_of
 
@@ -172,6 +179,20 @@ def test_step_with_changing_batch_sizes() -> None:
     np.testing.assert_array_equal(again, alone[1])
 
 
+def test_step_observe_fills_the_buffer_it_is_given() -> None:
+    """step_observe(out=buffer) writes the new state's observation fields into that
+    buffer (the batch reuses one) and returns it; they are observe()'s of step()'s."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    state = sim.init(model, np.repeat(cfg.x0[None], 2, axis=0))
+    u = np.array([[0.5, -0.2, 0.1], [0.0, 0.3, -0.4]])
+    buffer = sim.fields_buffer(model, 2)
+    res, F = sim.step_observe(model, state, u, out=buffer)
+    assert F is buffer
+    obs = sim.observation(model, res.state, buffer)
+    np.testing.assert_array_equal(obs, sim.observe(model, sim.step(model, state, u).state))
+
+
 def test_free_errors_by_hand() -> None:
     """sim.free_errors: e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i, per
     platoon at its own step (clipped to K), the observations' pred_* fields."""
@@ -191,6 +212,23 @@ def test_free_errors_by_hand() -> None:
             np.testing.assert_allclose(yhat[b, i - 1], ref, rtol=1e-11, atol=1e-11)
     obs = sim.observe(model, sim.init(model, x)._replace(k=k))
     np.testing.assert_array_equal(obs[..., 3:6], yhat.astype(np.float32))
+
+
+def test_free_errors_at_the_horizon_are_the_errors() -> None:
+    """At t = T (and past it) nothing is left to predict: yhat_i = y_i bit for bit, also
+    for a platoon at T in a batch whose other platoon is not (the per-platoon path), with
+    T - K dt != 0 in floating point (0.6 - 6 * 0.1 = -1.1e-16) and errors of mixed scale."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    rng = np.random.default_rng(9)
+    x = np.repeat(cfg.x0[None], 2, axis=0) + 0.3 * rng.standard_normal((2, 4, 3))
+    spacing = np.array(cfg.spacing)
+    x[0, 1:, 0] = x[0, :-1, 0] - spacing - 1e-3  # y_p = 1e-3
+    x[0, 1:, 1] = x[0, :-1, 1] - 5.0  # y_v = 5
+    assert cfg.horizon - cfg.dt * cfg.n_steps != 0.0
+    for k in ([cfg.n_steps, 2], [cfg.n_steps + 3, 0], [cfg.n_steps, cfg.n_steps]):
+        yhat = sim.free_errors(model, x, np.array(k))
+        np.testing.assert_array_equal(yhat[0], game.errors(x[0], cfg.spacing))
 
 
 def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
