@@ -231,6 +231,32 @@ def test_free_errors_at_the_horizon_are_the_errors() -> None:
         np.testing.assert_array_equal(yhat[0], game.errors(x[0], cfg.spacing))
 
 
+def test_step_and_free_errors_compute_in_float64() -> None:
+    """Inputs wider than float64 (np.longdouble) are rounded on entry: sim.step's state,
+    reward and PI terms, step_observe's fields and free_errors are float64 and the bits
+    of the float64 inputs."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    rng = np.random.default_rng(10)
+    x = np.repeat(cfg.x0[None], 3, axis=0) + 0.3 * rng.standard_normal((3, 4, 3))
+    u = rng.uniform(-1.0, 1.0, (3, 3))
+    u_ld = u.astype(np.longdouble) + np.spacing(u).astype(np.longdouble) / 4
+    x_ld = x.astype(np.longdouble) + np.spacing(x).astype(np.longdouble) / 4
+    state = sim.init(model, x)
+    want = sim.step(model, state, u)
+    for got in (sim.step(model, state, u_ld), sim.step_observe(model, state, u_ld)[0]):
+        for name in ("x", "effort", "collision_cost", "penalty", "potential"):
+            assert getattr(got.state, name).dtype == np.float64
+            np.testing.assert_array_equal(getattr(got.state, name), getattr(want.state, name))
+        np.testing.assert_array_equal(got.reward, want.reward)
+    np.testing.assert_array_equal(sim.step_observe(model, state, u_ld)[1],
+                                  sim.step_observe(model, state, u)[1])
+    k = np.array([0, 2, 4])
+    got_free = sim.free_errors(model, x_ld, k)
+    assert got_free.dtype == np.float64
+    np.testing.assert_array_equal(got_free, sim.free_errors(model, x, k))
+
+
 def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
     """A start is the config's mean plus sigma times standard normals from the
     generator (followers only); with zero noise the generator is not touched."""
