@@ -153,6 +153,16 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
+_SIM = "platoon_env.sim"
+
+
+def _sim(*funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
+    return tuple(f"{_SIM}.x_{f}__mutmut_{n}" for f, n in funcs_numbers)
+
+
+def _each(func: str, *numbers: int) -> tuple[tuple[str, int], ...]:
+    return tuple((func, n) for n in numbers)
+
 
 
 def _in(cls: str, *funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
@@ -165,9 +175,47 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "numpy takes any negative size in reshape as the unknown one (reshape(-2) == "
     "reshape(-1))": (*_names(_DYN, "input_response", 8), *_names(_DYN, "gramian_batch", 8),
                      *_names(_DYN, "zoh_batch", 27),
+                     *_sim(("_step_block", 33), ("_fields", 67), ("_differences", 18),
+                           ("_components", 19), ("global_state", 42)),
                      *_in(_SB, ("step_wait", 15), ("_fill_terminal_infos", 10),
                           ("_fill_terminal_infos", 17), ("_fill_terminal_infos", 29),
                           ("_set_reset_infos", 7))),
+    "the scratch slot N of each platoon's flat rows (dropped from every output; 0 only so "
+    "that it holds no garbage), or a scratch row or array of another size": _sim(
+        *_each("_component_differences", 1, 2, 3, 4), *_each("_differences", 8, 9, 10, 11),
+        *_each("_free_into", 83, 84, 85, 86, 99), ("_tiled", 5), *_each("_step", 52, 58)),
+    "the general (per-platoon) path where a fast path applies, or the fast path's test "
+    "inverted: both give the same bits (the uniform-step, one-lag and contiguous fast "
+    "paths are tested bit for bit against the general ones in test_sim.py); a cache "
+    "miss recomputes the same table": _sim(
+        ("_free_errors", 31), ("_step", 9), ("_step", 115), ("_step", 146), ("_fields", 28),
+        ("_fields", 33), *_each("_step_block", 189, 195, 197), *_each("_uniform_step", 1, 4, 6,
+                                                                        12),
+        *_each("_components", 11, 12, 21, 22), ("_differences", 1), ("_propagate", 11),
+        *_each("_coefficients", 2, 3, 7, 8, 9, 10, 11, 64)),
+    "index 1 for 0 in the one-lag branch of the flat coefficients, where every entry is "
+    "equal": _sim(*_each("_coefficients", 22, 27, 28, 30, 33, 34, 35)),
+    "how the batch is cut into blocks of platoons (size, count, stride, the default for "
+    "None): sim.step gives the same bits for any blocks (its contract, tested in "
+    "test_sim.py)": _sim(("step", 4), ("step_observe", 20), *_each("_step", 91, 102, 104, 105,
+                                                                     110, 134)),
+    "a slice end past the last index (x[..., 1:4] of 3 components, F[9:13] of 12 rows)":
+        _sim(("global_state", 32), ("fields_buffer", 8)),
+    "a zero collision penalty accumulated instead of skipped (penalty >= 0): adds 0.0":
+        _sim(("_step", 46)),
+    "at_end is a fresh array that nothing reads after this line: copying it or not "
+    "changes nothing": _sim(*_each("_step", 270, 271, 272)),
+    "effort_rate's relative branch is taken for any mode but \"absolute\", and this line "
+    "runs only for \"relative\"": _sim(("_step_block", 62)),
+    "zip over the four per-vehicle lists of one platoon, always of one length, with "
+    "strict False or omitted": _sim(*_each("one_global_state", 11, 16, 17)),
+    "the steps k of any integer dtype (the int64 cast dropped): they enter only "
+    "comparisons, np.minimum and indexing": _sim(("free_errors", 12), ("free_errors", 14)),
+    "numpy's default dtype for a Python int is int64 here, for a Python bool bool":
+        _sim(*_each("batch_of_one", 38, 40, 50, 52, 54, 56)),
+    "a sampling retry cap of 1001 instead of 1000: differs only for a draw that needs "
+    "exactly 1001 tries": _sim(("sample_initial_states", 1),
+                               ("sample_initial_states_per_platoon", 1)),
     "the core never truncates (sim.step's truncated is all False) and every ended row is "
     "terminated, so truncated & ~terminated, truncated | ~terminated and truncated & "
     "terminated are all False there": _in(_SB, ("_fill_terminal_infos", 3),
