@@ -360,21 +360,13 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
         any_end = k0 + 1 >= K
         if any_end:
             at_end[:] = True
-    # one allocation for the float outputs: X (6, B, N+1), whose rows 0-2 are the new
-    # state's position, velocity and acceleration rows and 3-5 the step's scratch
-    # beside them (the products of _propagate, then the scaled accelerations, whose
-    # differences are taken with the states' in one call); the inputs (B, N+1); the
-    # (B, N) rows (reward, effort, min gap, running collision term, penalty)
+    X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
+    x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
     running, penalised = cfg.collision_avoidance == "running", cfg.collision_penalty > 0
-    n_rows = 3 + running + penalised
-    buf = np.empty(7 * B * n1 + n_rows * B * n)
-    X = buf[:6 * B * n1].reshape(6, B, n1)
-    x_new = X[:3].transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
-    rows = buf[7 * B * n1:].reshape(n_rows, B, n)
+    rows = np.empty((3 + running + penalised, B, n))  # the (B, N) float outputs
     flags = np.empty((2, B, n), dtype=bool)
-    out = _StepOut(buf[6 * B * n1:7 * B * n1].reshape(B, n1), rows[0], rows[1],
-                   rows[3] if running else None, rows[-1] if penalised else None, rows[2],
-                   flags[0], flags[1])
+    out = _StepOut(np.empty((B, n1)), rows[0], rows[1], rows[3] if running else None,
+                   rows[-1] if penalised else None, rows[2], flags[0], flags[1])
     target = STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles
     n_blocks = min(B, max(1, round(B * n1 / target)))
     per = -(-B // n_blocks)  # platoons a block, as equal as may be
@@ -432,8 +424,8 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
                 obs: NDArray[np.float32] | None) -> None:
     """The elementwise part of :func:`step` for one block of platoons: ``state``,
     ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
-    (6, B, N+1) (the new states' component rows and the scratch rows beside them,
-    :func:`_propagate`), ``o``, ``F`` (the observation fields, or None) and ``obs``
+    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o``, ``F``
+    (the observation fields, or None) and ``obs``
     (their float32 observations, or None) are the block's rows of the outputs, filled
     here. The reward is left as minus the step's cost (effort, running collision term,
     penalty), formed negated: -(c_1 + c_2) = -c_1 - c_2 and e - (-c) = e + c bit for
@@ -448,9 +440,10 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
     else:
         u[:, 0] = model.leader_u[min(k0, K - 1)]
     u[:, 1:] = u_followers
-    Y = X.reshape(6, -1)  # a view: each row's block of platoons is contiguous
-    _propagate(model, state.x, u, Y)
-    x_new = X[:3].transpose(1, 2, 0)
+    S = X.reshape(3, -1)  # a view: each component's block of rows is contiguous
+    T = np.empty((3, B, n1))  # the block's scratch: products, then c_r a (hot in cache)
+    _propagate(model, state.x, u, S, T.reshape(3, -1))
+    x_new = X.transpose(1, 2, 0)
     reward = o.reward  # this block's own rows
     if cfg.effort == "absolute":  # u_i^2 of game.effort_rate, on the contiguous inputs
         np.multiply(u_followers, u_followers, out=reward)
@@ -469,8 +462,9 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
 
     if F is not None:  # the observation fields of the new state, whose row 0 holds the gaps
         k1 = None if k0 is None else k0 + 1
-        s = _scaled_accelerations(model, X[2], k_new, k1, X[3:6])
-        _component_differences(Y, F[0:6])
+        s = _scaled_accelerations(model, X[2], k_new, k1, T)
+        _component_differences(S, F[0:3])
+        _component_differences(T.reshape(3, -1), F[3:6])
         g = F[0].reshape(B, n1)[:, :-1].copy()  # gaps p_{i-1} - p_i (B, N)
     else:
         positions = X[0]  # (B, N+1), contiguous rows
@@ -493,19 +487,20 @@ class _FlatCoefficients(NamedTuple):
     columns) when every vehicle has the same lag, else tiled over the flat axis."""
 
     dt: float
-    a_rows: F64  # (3, 1) or (3, B (N+1)): pa, va, aa
+    aa: F64 | float  # () or (B (N+1),)
+    a_rows: F64  # (2, 1) or (2, B (N+1)): pa, va
     u_rows: F64  # (3, 1) or (3, B (N+1)): pu, vu, au
 
 
-def _propagate(model: Model, x: F64, u: F64, Y: F64) -> None:
+def _propagate(model: Model, x: F64, u: F64, O: F64, T: F64) -> None:
     """:func:`platoon_env.dynamics.propagate` on the flat (B (N+1),) vehicle axis, the
     same arithmetic in the same order::
 
         p' = ((p + dt v) + pa a) + pu u,   v' = (v + va a) + vu u,   a' = aa a + au u
 
-    (the a and u terms of the three rows in one call each), written into rows 0-2 of
-    ``Y`` (6, B (N+1)), whose rows 3-5 are scratch: the position, velocity and
-    acceleration rows behind the states :func:`step` returns (a transposed (B, N+1, 3)
+    (the a and u terms of the three rows in one call each, their products in the
+    scratch T (3, B (N+1))), written into ``O`` (3, B (N+1)): the position, velocity
+    and acceleration rows behind the states :func:`step` returns (a transposed (B, N+1, 3)
     view of contiguous (3, B, N+1) rows, :func:`_components`): the next step, the
     differences and the prediction read them without strides. Values, shapes and
     indexing are those of any (B, N+1, 3) array; a copy is C-contiguous again.
@@ -518,13 +513,12 @@ def _propagate(model: Model, x: F64, u: F64, Y: F64) -> None:
         p, v, a = (x[:, :, j].reshape(M) for j in range(3))
     else:
         p, v, a = S
-    O = Y[0:3]
     np.multiply(c.dt, v, out=O[0])
     np.add(p, O[0], out=O[0])  # p + dt v
     O[1] = v
-    np.multiply(c.a_rows, a, out=Y[4:1:-1])  # pa a, va a into rows 4, 3; aa a into row 2
-    np.add(O[:2], Y[4:2:-1], out=O[:2])  # + pa a, + va a
-    np.add(O, np.multiply(c.u_rows, u.reshape(M), out=Y[3:6]), out=O)  # + pu u, + vu u, + au u
+    np.multiply(c.aa, a, out=O[2])  # aa a
+    np.add(O[:2], np.multiply(c.a_rows, a, out=T[:2]), out=O[:2])  # + pa a, + va a
+    np.add(O, np.multiply(c.u_rows, u.reshape(M), out=T), out=O)  # + pu u, + vu u, + au u
 
 
 def _coefficients(model: Model, B: int) -> _FlatCoefficients:
@@ -534,14 +528,15 @@ def _coefficients(model: Model, B: int) -> _FlatCoefficients:
     if c is None:
         co = model.coeffs
         if all(bool(np.all(a == a[0])) for a in co[1:]):  # one lag: its floats
-            c = _FlatCoefficients(co.dt,
-                                  np.array([[co.pa[0]], [co.va[0]], [co.aa[0]]], dtype=float),
+            c = _FlatCoefficients(co.dt, float(co.aa[0]),
+                                  np.array([[co.pa[0]], [co.va[0]]], dtype=float),
                                   np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float))
         else:
             def tile(*rows: F64) -> F64:
                 return np.stack([np.tile(r, B) for r in rows])
 
-            c = _FlatCoefficients(co.dt, tile(co.pa, co.va, co.aa), tile(co.pu, co.vu, co.au))
+            c = _FlatCoefficients(co.dt, np.tile(co.aa, B), tile(co.pa, co.va),
+                                  tile(co.pu, co.vu, co.au))
         model.cache[key] = c
     return c
 
