@@ -154,6 +154,7 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
 _SIM = "platoon_env.sim"
+_VE = "platoon_env.vector.xǁPlatoonVectorEnvǁ"
 
 
 def _sim(*funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
@@ -177,6 +178,7 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
                      *_names(_DYN, "zoh_batch", 27),
                      *_sim(("_step_block", 33), ("_fields", 67), ("_differences", 18),
                            ("_components", 19), ("global_state", 42)),
+                     *_in(_VE, ("reset", 66), ("step", 26)),
                      *_in(_SB, ("step_wait", 15), ("_fill_terminal_infos", 10),
                           ("_fill_terminal_infos", 17), ("_fill_terminal_infos", 29),
                           ("_set_reset_infos", 7))),
@@ -202,13 +204,29 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a slice end past the last index (x[..., 1:4] of 3 components, F[9:13] of 12 rows)":
         _sim(("global_state", 32), ("fields_buffer", 8)),
     "a zero collision penalty accumulated instead of skipped (penalty >= 0): adds 0.0":
-        _sim(("_step", 46)),
+        _sim(("_step", 46), ("one_step", 149)),
     "at_end is a fresh array that nothing reads after this line: copying it or not "
     "changes nothing": _sim(*_each("_step", 270, 271, 272)),
     "effort_rate's relative branch is taken for any mode but \"absolute\", and this line "
     "runs only for \"relative\"": _sim(("_step_block", 62)),
-    "zip over the four per-vehicle lists of one platoon, always of one length, with "
-    "strict False or omitted": _sim(*_each("one_global_state", 11, 16, 17)),
+    "zip over lists always of one length (per vehicle of one platoon; the info keys, "
+    "values and masks) with strict False or omitted": (
+        *_sim(*_each("one_global_state", 11, 16, 17),
+              *_each("one_step", 61, 64, 65, 105, 108, 109, 114, 117, 118, 130, 133, 134, 143,
+                     146, 147, 162, 165, 166, 171, 174, 175, 180, 183, 184, 219, 222, 223)),
+        *_in(_VE, ("_infos", 42), ("_infos", 46), ("_infos", 47))),
+    "a field of the intermediate OneState that one_fields does not read and _replace "
+    "overwrites (terminal, collision_cost, potential, done)":
+        _sim(*_each("one_step", 192, 193, 195, 200, 224)),
+    "_sum_in_order's two ways add in the same order (n = 4 by reduction, n = 5 column by "
+    "column), and np.add.reduce's default axis is 0": tuple(
+        f"platoon_env.vector.x__sum_in_order__mutmut_{n}" for n in (6, 7, 11)),
+    "reset's mask as None (which _infos reads as every platoon) or as float ones (written "
+    "into _infos' bool masks: True); None written into a bool array is False": _in(
+        _VE, ("reset", 22), ("reset", 24), ("reset", 26), ("reset", 58), ("step", 18)),
+    "`<=` for `<` where equality picks the same number (min_gap on a tie m == gap) or "
+    "has probability zero (a sampled gap exactly r_i; the config refuses such a fixed "
+    "start)": (*_sim(("one_step", 139), ("_rejection_sample", 35)),),
     "the steps k of any integer dtype (the int64 cast dropped): they enter only "
     "comparisons, np.minimum and indexing": _sim(("free_errors", 12), ("free_errors", 14)),
     "numpy's default dtype for a Python int is int64 here, for a Python bool bool":
@@ -279,8 +297,10 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         (*_names(_NC, "nash_conv", 2), *_names(_BR, "best_response", 1)),
     "killed outside mutmut, not under it (stacklevel=3 for 2): mutmut's trampoline adds two "
     "frames (the trampoline and its wrapper, both in trampoline.py), so the warning's file "
-    "is the same, but a plain run of test_sb3_options_per_vehicle_and_warnings fails "
-    "(checked by planting stacklevel=3 in a copy of HEAD)": _in(_SB, ("reset", 20)),
+    "is the same, but a plain run of test_sb3_options_per_vehicle_and_warnings (SB3) or "
+    "test_vector_env_seeds_its_np_random_and_warns_at_the_caller (vector) fails (checked "
+    "by planting stacklevel=3 in a copy of HEAD)": (*_in(_SB, ("reset", 20)),
+                                                    *_in(_VE, ("reset", 17))),
     "a start of a local search changed or dropped (the realised inputs' start of the "
     "terminal and running best responses; a terminal-CA re-solve warm-started from another "
     "vehicle's or the previous episode's terminal error): the result changes only where "
