@@ -351,17 +351,26 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
 STATUSES = ("killed", "survived", "no tests", "timeout", "suspicious", "segfault", "skipped")
 
 
-def _copy_tree(dest: Path, worktree: bool) -> str:
-    """Copy HEAD (or the working files) to ``dest``; return what was copied."""
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+def _copy_tree(dest: Path, worktree: bool, at: str | None = None) -> str:
+    """Copy HEAD (or the working files) to ``dest``; return what was copied. ``at``: the
+    tree of that commit instead, with HEAD's :data:`KILLERS` (a rerun of a module that
+    changed after its first run, against the tests written since)."""
+    head = subprocess.run(["git", "rev-parse", "--short", at or "HEAD"], cwd=ROOT,
                           capture_output=True, text=True, check=True).stdout.strip()
     if not worktree:
         with tempfile.TemporaryFile() as f:
-            subprocess.run(["git", "archive", "HEAD"], cwd=ROOT, stdout=f, check=True)
+            subprocess.run(["git", "archive", head], cwd=ROOT, stdout=f, check=True)
             f.seek(0)
             with tarfile.open(fileobj=f) as tar:
                 tar.extractall(dest, filter="data")
-        return head
+        if at is None:
+            return head
+        for name in KILLERS:
+            (dest / name).write_bytes(subprocess.run(["git", "show", f"HEAD:{name}"], cwd=ROOT,
+                                                     capture_output=True, check=True).stdout)
+        tip = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        return f"{head} + {' '.join(KILLERS)} of {tip}"
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
                            capture_output=True, text=True, check=True).stdout.split()
     for name in files:
@@ -536,6 +545,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "platoon-mutation")
     p.add_argument("--worktree", action="store_true",
                    help="copy the working files (tracked and untracked) instead of HEAD")
+    p.add_argument("--at", default=None, metavar="COMMIT",
+                   help="mutate the tree of COMMIT (with HEAD's tests/test_mutation_killers.py)"
+                        " instead of HEAD")
     p.add_argument("--max-children", type=int, default=1)
     p.add_argument("--json", type=Path, default=None, help="write verdicts and survivor diffs")
     p.add_argument("--killed-by", type=Path, nargs="+", default=[], metavar="JSON",
@@ -579,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
             if session.exists():
                 shutil.rmtree(session)
             session.mkdir(parents=True)
-            (session / "SOURCE").write_text(_copy_tree(session, a.worktree))
+            (session / "SOURCE").write_text(_copy_tree(session, a.worktree, a.at))
             (session / "setup.cfg").write_text(_setup_cfg(module))
             (session / "_mutation_isolation.py").write_text(PLUGIN)
         dotted = module.removesuffix(".py").replace("/", ".")
@@ -591,7 +603,8 @@ def main(argv: list[str] | None = None) -> int:
             for run in earlier:
                 if module in run["sources"]:
                     commit = run["sources"][module].split()[0]
-                    if subprocess.run(["git", "diff", "--quiet", commit, "HEAD", "--", module],
+                    if subprocess.run(["git", "diff", "--quiet", commit, a.at or "HEAD", "--",
+                                       module],
                                       cwd=ROOT).returncode != 0:
                         raise SystemExit(f"{module} changed since {commit}: rerun it whole")
                     kept.update({n: v for n, v in run["verdicts"].items()
