@@ -189,12 +189,14 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "the general (per-platoon) path where a fast path applies, or the fast path's test "
     "inverted: both give the same bits (the uniform-step, one-lag and contiguous fast "
     "paths are tested bit for bit against the general ones in test_sim.py); a cache "
-    "miss recomputes the same table": _sim(
+    "miss recomputes the same table; one_observation rebuilds the batch of one from the "
+    "platoon's OneState instead of taking the same state batched": _sim(
         ("_free_errors", 31), ("_step", 9), ("_step", 115), ("_step", 146), ("_fields", 28),
         ("_fields", 33), *_each("_step_block", 189, 195, 197), *_each("_uniform_step", 1, 4, 6,
                                                                         12),
-        *_each("_components", 11, 12, 21, 22), ("_differences", 1), ("_propagate", 11),
-        *_each("_coefficients", 2, 3, 7, 8, 9, 10, 11, 64)),
+        *_each("_components", 11, 12, 20, 21, 22), ("_differences", 1), ("_propagate", 11),
+        *_each("_coefficients", 2, 3, 7, 8, 9, 10, 11, 64), *_each("_floats", 1, 2, 41),
+        ("one_observation", 8)),
     "index 1 for 0 in the one-lag branch of the flat coefficients, where every entry is "
     "equal": _sim(*_each("_coefficients", 22, 27, 28, 30, 33, 34, 35)),
     "how the batch is cut into blocks of platoons (size, count, stride, the default for "
@@ -213,7 +215,8 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "values and masks) with strict False or omitted": (
         *_sim(*_each("one_global_state", 11, 16, 17),
               *_each("one_step", 61, 64, 65, 105, 108, 109, 114, 117, 118, 130, 133, 134, 143,
-                     146, 147, 162, 165, 166, 171, 174, 175, 180, 183, 184, 219, 222, 223)),
+                     146, 147, 162, 165, 166, 171, 174, 175, 180, 183, 184, 219, 222, 223,
+                     279, 283, 284, 297, 300, 301)),
         *_in(_VE, ("_infos", 42), ("_infos", 46), ("_infos", 47))),
     "a field of the intermediate OneState that one_fields does not read and _replace "
     "overwrites (terminal, collision_cost, potential, done)":
@@ -266,6 +269,7 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         f"{_RO}_corr__mutmut_24", f"{_RO}_corr__mutmut_26",
         *_names("baselines.paper", "_risk", 5, 7),
         *_names(_NS, "solve_open_loop_nash", 171, 173),
+        *_sim(*_each("_floats", 34, 36, 38, 40), *_each("_coefficients", 24, 26, 32)),
         *_in(_PB, ("__init__", 29), ("__init__", 31), ("_plan_from_lambda", 30),
              ("_plan_from_lambda", 32), ("grid_offsets", 2), ("grid_offsets", 4)),
         *_in(_PN, ("predicted_terminal_error", 2), ("predicted_terminal_error", 4),
