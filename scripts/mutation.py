@@ -428,7 +428,8 @@ def _lines(session: Path) -> dict[str, int]:
 
 def _killed_by(session: Path, module: str, name: str) -> str:
     """The first of the module's selected tests that fails with mutant ``name`` active
-    (pytest -x in mutmut's copy, the mutant chosen by MUTANT_UNDER_TEST), or "" if none."""
+    (pytest -x in mutmut's copy, the mutant chosen by MUTANT_UNDER_TEST; :data:`KILLERS`
+    first, where most tests against survivors are), or "" if none."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "HYPOTHESIS_PROFILE": "ci",
            "MUTANT_UNDER_TEST": name}
     env.pop("PYTHONPATH", None)
