@@ -400,6 +400,21 @@ def test_checked_starts_are_remembered(monkeypatch: pytest.MonkeyPatch) -> None:
     assert len(calls) == 6
 
 
+def test_an_unseeded_batch_with_given_starts_draws_its_information_noise() -> None:
+    """reset(initial_state=...) of a batch never seeded, with sensor noise: the starts are
+    the ones given and the information state is drawn from fresh generators, one per
+    platoon (no sampling seeded them)."""
+    cfg = paper_random(sensor_noise=(0.1, 0.0, 0.0))
+    batch = PlatoonBatch(cfg, 2)
+    batch.reset(initial_state=cfg.x0)
+    assert batch.state is not None and batch.info is not None
+    np.testing.assert_array_equal(batch.state.x, np.repeat(cfg.x0[None], 2, axis=0))
+    assert all(r is not None for r in batch.rngs)
+    obs = batch.observe()
+    assert np.isfinite(obs).all()
+    assert not np.array_equal(obs[0], obs[1])  # two generators, two noise draws
+
+
 def test_a_refused_dtype_names_no_platoon() -> None:
     cfg = paper_random()
     bad = np.array(cfg.x0, dtype=object)[None]
