@@ -155,6 +155,7 @@ _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
 _SIM = "platoon_env.sim"
 _VE = "platoon_env.vector.xǁPlatoonVectorEnvǁ"
+_BA, _PBA = "platoon_env.batch", "platoon_env.batch.xǁPlatoonBatchǁ"
 
 
 def _sim(*funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
@@ -211,8 +212,17 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "changes nothing": _sim(*_each("_step", 270, 271, 272)),
     "effort_rate's relative branch is taken for any mode but \"absolute\", and this line "
     "runs only for \"relative\"": _sim(("_step_block", 62)),
+    "the batch's reused observation-fields buffer never allocated: step_observe then "
+    "makes a new one each step (the same fields, more allocation)":
+        _in(_PBA, ("step", 3)),
+    "the memory of checked starts cleared at 4097 entries instead of 4096: only how "
+    "often a start is checked again changes": _names(_BA, "_check_start", 13),
+    "fresh equals obs on the rows that were not reset (their state is unchanged), so "
+    "taking all of fresh or only its reset rows is the same": _in(_PBA, ("autoreset_step",
+                                                                         84)),
     "zip over lists always of one length (per vehicle of one platoon; the info keys, "
-    "values and masks) with strict False or omitted": (
+    "values and masks; a state's fields) with strict False or omitted": (
+        *_names(_BA, "_put_rows", 4, 7, 8),
         *_sim(*_each("one_global_state", 11, 16, 17),
               *_each("one_step", 61, 64, 65, 105, 108, 109, 114, 117, 118, 130, 133, 134, 143,
                      146, 147, 162, 165, 166, 171, 174, 175, 180, 183, 184, 219, 222, 223,
