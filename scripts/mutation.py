@@ -212,9 +212,20 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "changes nothing": _sim(*_each("_step", 270, 271, 272)),
     "effort_rate's relative branch is taken for any mode but \"absolute\", and this line "
     "runs only for \"relative\"": _sim(("_step_block", 62)),
-    "the batch's reused observation-fields buffer never allocated: step_observe then "
-    "makes a new one each step (the same fields, more allocation)":
-        _in(_PBA, ("step", 3)),
+    "the batch's reuse of work dropped: no reused fields buffer (step_observe makes a "
+    "new one), no observations made block by block with the step (observe() makes the "
+    "same bits from the fields, step_observe's contract), no cached fields (observe() "
+    "recomputes them)": _in(_PBA, *_each("step", 3, 4, 9, 10, 21, 26, 29),
+                            ("observe", 5)),
+    "StepResult fields that _step_info does not read (it reads the state only); "
+    "info_columns does not read its model": _in(_PBA, *_each("step", 53, 54, 55, 56),
+                                                ("info_columns", 4)),
+    "None written into the bool array truncated is False, and the core never truncates":
+        _in(_PBA, ("step", 77)),
+    "None and False alike where draw_per_platoon tests `with_loss and ...`":
+        _in(_PBA, ("reset", 51)),
+    "numpy's default integer (int64) is np.intp on this platform": _in(_PBA, ("reset", 8),
+                                                                        ("reset", 10)),
     "the memory of checked starts cleared at 4097 entries instead of 4096: only how "
     "often a start is checked again changes": _names(_BA, "_check_start", 13),
     "fresh equals obs on the rows that were not reset (their state is unchanged), so "
@@ -222,7 +233,8 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
                                                                          84)),
     "zip over lists always of one length (per vehicle of one platoon; the info keys, "
     "values and masks; a state's fields) with strict False or omitted": (
-        *_names(_BA, "_put_rows", 4, 7, 8),
+        *_names(_BA, "_put_rows", 4, 7, 8), *_in(_PBA, ("seed", 7), ("seed", 10),
+                                                  ("seed", 12)),
         *_sim(*_each("one_global_state", 11, 16, 17),
               *_each("one_step", 61, 64, 65, 105, 108, 109, 114, 117, 118, 130, 133, 134, 143,
                      146, 147, 162, 165, 166, 171, 174, 175, 180, 183, 184, 219, 222, 223,
@@ -252,7 +264,9 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "terminated are all False there": _in(_SB, ("_fill_terminal_infos", 3),
                                           ("_fill_terminal_infos", 4)),
     "fresh OS entropy either way (generate_state(2)[0] or (1)[0] of an unseeded "
-    "SeedSequence)": _in(_SB, ("seed", 5)),
+    "SeedSequence; PCG64(None) for a child of an unseeded SeedSequence; more children "
+    "spawned than used)": (*_in(_SB, ("seed", 5)), *_in(_PBA, ("seed", 15), ("seed", 30),
+                                                         ("seed", 45))),
     "batch.seed treats None and a list of Nones alike (each platoon keeps its generator, "
     "a fresh one where it has none)": _in(_SB, ("reset", 9)),
     "reset() resets every platoon: rows = np.arange(B) is what None means":
@@ -336,8 +350,9 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
                               *_in(_TP, ("__init__", 3), ("__init__", 4))),
     "one more row of Psi(m dt) (m = 0..K+1) than any index reads (m <= K)":
         _in(_PB, ("__init__", 33)),
-    "\"\" for None in caches that reset() sets to None before anything reads them":
-        _in(_TV, ("__init__", 35), ("__init__", 36)),
+    "\"\" for None in caches (or PlatoonBatch.info) that reset() sets before anything "
+    "reads them": (*_in(_TV, ("__init__", 35), ("__init__", 36)),
+                   *_in(_PBA, ("__init__", 13))),
     "the span of a plan, which _TVPlan clips to the horizon (k_end = min(K, k0 + span)); "
     "the `or` branch of a re-solve is never taken (re-solves need resolve_every)":
         _in(_TV, ("_make_plan", 7), ("_make_plan", 10)),
