@@ -183,10 +183,12 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
                      *_in(_SB, ("step_wait", 15), ("_fill_terminal_infos", 10),
                           ("_fill_terminal_infos", 17), ("_fill_terminal_infos", 29),
                           ("_set_reset_infos", 7))),
-    "the scratch slot N of each platoon's flat rows (dropped from every output; 0 only so "
-    "that it holds no garbage), or a scratch row or array of another size": _sim(
-        *_each("_component_differences", 1, 2, 3, 4), *_each("_differences", 8, 9, 10, 11),
-        *_each("_free_into", 83, 84, 85, 86, 99), ("_tiled", 5), *_each("_step", 52, 58)),
+    "the scratch slot N of each platoon's flat rows set to 1.0 instead of 0.0 (any "
+    "finite value: it is dropped from every observation; that it is written at all is "
+    "tested), scratch in a temporary that is never returned (_differences' general "
+    "path), a scratch row reused, or scratch arrays of another size": _sim(
+        ("_component_differences", 4), *_each("_differences", 8, 9, 10, 11),
+        *_each("_free_into", 86, 99), ("_tiled", 5), *_each("_step", 52, 58)),
     "the general (per-platoon) path where a fast path applies, or the fast path's test "
     "inverted: both give the same bits (the uniform-step, one-lag and contiguous fast "
     "paths are tested bit for bit against the general ones in test_sim.py); a cache "

@@ -181,14 +181,18 @@ def test_step_with_changing_batch_sizes() -> None:
 
 def test_step_observe_fills_the_buffer_it_is_given() -> None:
     """step_observe(out=buffer) writes the new state's observation fields into that
-    buffer (the batch reuses one) and returns it; they are observe()'s of step()'s."""
+    buffer (the batch reuses one), every entry of it (the scratch slot of each platoon
+    too, so that no stale value stays), and returns it; they are observe()'s of
+    step()'s."""
     cfg = _cfg()
     model = model_of(cfg)
     state = sim.init(model, np.repeat(cfg.x0[None], 2, axis=0))
     u = np.array([[0.5, -0.2, 0.1], [0.0, 0.3, -0.4]])
     buffer = sim.fields_buffer(model, 2)
+    buffer[:9] = np.nan  # stale values: every entry must be written, scratch slots too
     res, F = sim.step_observe(model, state, u, out=buffer)
     assert F is buffer
+    assert np.isfinite(F).all()
     obs = sim.observation(model, res.state, buffer)
     np.testing.assert_array_equal(obs, sim.observe(model, sim.step(model, state, u).state))
 
