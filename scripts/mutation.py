@@ -9,14 +9,16 @@ test modules (:data:`CORE`) selected; mutmut then runs, for each mutant, the sel
 tests that execute the mutated function, stopping at the first failure. Needs
 ``pip install mutmut`` (3.x).
 
-    python scripts/mutation.py                      # the core, ~15 min on one core
+    python scripts/mutation.py                      # the core, ~70 min (2026-12-18, shared CPUs)
     python scripts/mutation.py --modules platoon_env/game.py --worktree
     python scripts/mutation.py --json mutation.json # every verdict and survivor diff
-    python scripts/mutation.py --planted --worktree # the hand-planted bugs (PLANTED), ~5 min
+    python scripts/mutation.py --planted --worktree # the hand-planted bugs (PLANTED), ~2 min
     # after adding tests: rerun what a first run left, name the tests that now kill it
     python scripts/mutation.py --modules baselines/nash.py --killed-by first.json \\
         --only-not-killed --json rerun.json
     python scripts/mutation.py --survivors-md docs/mutation_survivors.md rerun*.json
+    # a module changed since its first run: rerun that run's tree, with HEAD's killers
+    python scripts/mutation.py --modules platoon_env/sim.py --at FIRST_COMMIT ...
 
 Two settings matter for honest verdicts:
 
