@@ -111,6 +111,8 @@ def nash_conv(
     cfg = game_config(config, effort, collision_avoidance)
     start = time.perf_counter()
     seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError("seeds must hold at least one seed (an int or None), got none")
     pis, brs, conv, umax, clip, rolls = [], [], [], [], [], []
     br: BestResponse | None = None
     for seed in seeds:

@@ -104,7 +104,7 @@ PLANTED: list[tuple[str, str, str, str, str]] = [
      "u = [c.leader_u[min(k + 1, K - 1)], *u_followers]",
      "the same in the float path"),
     ("effort_without_dt", "platoon_env/sim.py",
-     "np.multiply(dt, step_cost, out=step_cost)", "np.multiply(1.0, step_cost, out=step_cost)",
+     "np.multiply(-dt, reward, out=reward)", "np.multiply(-1.0, reward, out=reward)",
      "the effort integral misses its dt (a PI formula error)"),
     ("running_term_one_sided", "platoon_env/sim.py",
      "run = 0.5 * dt * (c_old + c_new)", "run = dt * c_new",

@@ -284,3 +284,10 @@ def test_best_response_computes_in_float64() -> None:
             for name in ("pi", "u", "y_terminal"):
                 assert getattr(got, name).dtype == np.float64
                 np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+
+
+def test_no_seeds_is_an_error_naming_seeds() -> None:
+    """An empty seed list was a bare AssertionError (found by the 2026-12-18 mutation run)."""
+    with pytest.raises(ValueError, match="seeds"):
+        cfg = paper_example()
+        nash_conv(cfg, ZeroInput(cfg), seeds=())
