@@ -788,12 +788,13 @@ def run_speed(args: argparse.Namespace) -> int:
     print(_table(("comparison", "measured", "target", "verdict", "note"),
                  [(r.name, r.shown, r.target, r.verdict, r.note) for r in rows]))
     print()
-    for sb, sweep in sweeps.items():
-        print(f"Scaling in N (PlatoonVectorEnv, batch {sb} platoons"
-              + ("" if sb == sweep_batches[0] else "; (info), beside the target's batch")
+    for sweep_batch, sweep in sweeps.items():
+        print(f"Scaling in N (PlatoonVectorEnv, batch {sweep_batch} platoons"
+              + ("" if sweep_batch == sweep_batches[0]
+                 else "; (info), beside the target's batch")
               + "):")
         print()
-        print(_scaling_table(scaling_n, sweep, sb))
+        print(_scaling_table(scaling_n, sweep, sweep_batch))
         print()
     print("Raw rates on this machine (context for the ratios):")
     print()
