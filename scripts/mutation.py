@@ -17,6 +17,8 @@ tests that execute the mutated function, stopping at the first failure. Needs
     python scripts/mutation.py --modules baselines/nash.py --killed-by first.json \\
         --only-not-killed --json rerun.json
     python scripts/mutation.py --survivors-md docs/mutation_survivors.md rerun*.json
+    # ... where a module's run is at a later commit than EQUIVALENT's names of it:
+    python scripts/mutation.py --survivors-md MD rerun*.json --carry FIRST_RUN.json
     # a module changed since its first run: rerun that run's tree, with HEAD's killers
     python scripts/mutation.py --modules platoon_env/sim.py --at FIRST_COMMIT ...
 
@@ -141,7 +143,11 @@ OUT_OF_SCOPE = re.compile("\u01c1VecAgent\u01c1")
 
 #: Mutants judged equivalent (no test can tell them from the module), by reason: the
 #: verdicts of docs/mutation_survivors.md. Names are valid for the commit each module was
-#: mutated at (docs/testing.md).
+#: first mutated at (docs/testing.md; sim's at e12fd1c); an entry may instead be a
+#: mutant's key (:func:`_key`: its function and its changed lines), valid at any commit
+#: where that function holds that line. A run of a module that changed since (sim at
+#: HEAD) carries the named verdicts over by key: ``--survivors-md ... --carry OLD.json``
+#: (mutmut numbers a function's mutants in order, so a changed function renumbers them).
 def _names(module: str, func: str, *numbers: int) -> tuple[str, ...]:
     return tuple(f"{module}.x_{func}__mutmut_{n}" for n in numbers)
 
@@ -172,6 +178,12 @@ def _each(func: str, *numbers: int) -> tuple[tuple[str, int], ...]:
 def _in(cls: str, *funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
     return tuple(f"{cls}{f}__mutmut_{n}" for f, n in funcs_numbers)
 
+
+def _at(func: str, mutation: str) -> str:
+    """The key (:func:`_key`) of a mutant of sim's ``func`` by its changed lines: valid at
+    any commit (sim's mutants by name are e12fd1c's)."""
+    return f"{_SIM}.x_{func}: {mutation}"
+
 EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a cast the next operation repeats (expA hands tau and s to lag_entries, which casts "
     "them, and `out[..., 0, 1] = s` casts on assignment; input_response's s only reaches "
@@ -184,13 +196,37 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
                      *_in(_VE, ("reset", 66), ("step", 26)),
                      *_in(_SB, ("step_wait", 15), ("_fill_terminal_infos", 10),
                           ("_fill_terminal_infos", 17), ("_fill_terminal_infos", 29),
-                          ("_set_reset_infos", 7))),
+                          ("_set_reset_infos", 7)),
+                     _at("_step_block",
+                         "- _propagate(model, state.x, u, S, T.reshape(3, -1)) / + "
+                          "_propagate(model, state.x, u, S, T.reshape(3, -2))"),
+                     _at("_step_block",
+                         "- _component_differences(T.reshape(3, -1), F[3:6]) / + "
+                          "_component_differences(T.reshape(3, -2), F[3:6])"),
+                     _at("_state_differences",
+                         "- _component_differences(ca.reshape(3, -1), d[3:6]) / + "
+                          "_component_differences(ca.reshape(3, -2), d[3:6])")),
     "the scratch slot N of each platoon's flat rows set to 1.0 instead of 0.0 (any "
     "finite value: it is dropped from every observation; that it is written at all is "
     "tested), scratch in a temporary that is never returned (_differences' general "
-    "path), a scratch row reused, or scratch arrays of another size": _sim(
+    "path; _propagate's products in temporaries instead of its scratch rows), a scratch "
+    "row reused, or scratch arrays of another size": (*_sim(
         ("_component_differences", 4), *_each("_differences", 8, 9, 10, 11),
         *_each("_free_into", 86, 99), ("_tiled", 5), *_each("_step", 52, 58)),
+        _at("_free_errors",
+            "- d = np.empty((8, B * n1)) / + d = np.empty((9, B * n1))"),
+        _at("_propagate",
+            "- np.add(O[:2], np.multiply(c.a_rows, a, out=T[:2]), out=O[:2]) / + "
+             "np.add(O[:2], np.multiply(c.a_rows, a, out=None), out=O[:2])"),
+        _at("_propagate",
+            "- np.add(O[:2], np.multiply(c.a_rows, a, out=T[:2]), out=O[:2]) / + "
+             "np.add(O[:2], np.multiply(c.a_rows, a, ), out=O[:2])"),
+        _at("_propagate",
+            "- np.add(O, np.multiply(c.u_rows, u.reshape(M), out=T), out=O) / + "
+             "np.add(O, np.multiply(c.u_rows, u.reshape(M), out=None), out=O)"),
+        _at("_propagate",
+            "- np.add(O, np.multiply(c.u_rows, u.reshape(M), out=T), out=O) / + "
+             "np.add(O, np.multiply(c.u_rows, u.reshape(M), ), out=O)"),),
     "the general (per-platoon) path where a fast path applies, or the fast path's test "
     "inverted: both give the same bits (the uniform-step, one-lag and contiguous fast "
     "paths are tested bit for bit against the general ones in test_sim.py); a cache "
@@ -201,7 +237,32 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
                                                                         12),
         *_each("_components", 11, 12, 20, 21, 22), ("_differences", 1), ("_propagate", 11),
         *_each("_coefficients", 2, 3, 7, 8, 9, 10, 11, 64), *_each("_floats", 1, 2, 41),
-        ("one_observation", 8)),
+        ("one_observation", 8)) + (
+        _at("_free_errors",
+            "- s = _state_differences(model, x, k, _uniform_step(k), d) / + s = "
+             "_state_differences(model, x, k, None, d)"),
+        _at("_step_block",
+            "- k1 = None if k0 is None else k0 + 1 / + k1 = None"),
+        _at("_step_block",
+            "- k1 = None if k0 is None else k0 + 1 / + k1 = None if (k0 is None) or"
+             " True else k0 + 1"),
+        _at("_step_block",
+            "- s = _scaled_accelerations(model, X[2], k_new, k1, T) / + s = "
+             "_scaled_accelerations(model, X[2], k_new, None, T)"),
+        _at("_step_block",
+            "- _fields(model, F, s, k_new, k1, u) / + _fields(model, F, s, k_new, "
+             "None, u)"),
+        _at("observe",
+            "- k0 = _uniform_step(state.k) / + k0 = None"),
+        _at("observe",
+            "- s = _state_differences(model, x, state.k, k0, F) / + s = "
+             "_state_differences(model, x, state.k, None, F)"),
+        _at("observe",
+            "- _fields(model, F, s, state.k, k0, state.u_prev) / + _fields(model, "
+             "F, s, state.k, None, state.u_prev)"),
+        _at("_state_differences",
+            "- s = _scaled_accelerations(model, x[:, :, 2], k, k0, ca) / + s = "
+             "_scaled_accelerations(model, x[:, :, 2], k, None, ca)"),),
     "index 1 for 0 in the one-lag branch of the flat coefficients, where every entry is "
     "equal": _sim(*_each("_coefficients", 22, 27, 28, 30, 33, 34, 35)),
     "how the batch is cut into blocks of platoons (size, count, stride, the default for "
@@ -215,7 +276,11 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "at_end is a fresh array that nothing reads after this line: copying it or not "
     "changes nothing": _sim(*_each("_step", 270, 271, 272)),
     "effort_rate's relative branch is taken for any mode but \"absolute\", and this line "
-    "runs only for \"relative\"": _sim(("_step_block", 62)),
+    "runs only for \"relative\"": (
+        *_sim(("_step_block", 62)),
+        _at("_step_block",
+            "- reward[...] = game.effort_rate(u, cfg.effort) / + reward[...] = "
+             "game.effort_rate(u, None)"),),
     "the batch's reuse of work dropped: no reused fields buffer (step_observe makes a "
     "new one), no observations made block by block with the step (observe() makes the "
     "same bits from the fields, step_observe's contract), no cached fields (observe() "
@@ -514,31 +579,81 @@ def _mutation(diff: str) -> str:
     return " / ".join(f"{ln[0]} {ln[1:].strip()}" for ln in rows)
 
 
-def _verdict(name: str, run: dict) -> tuple[str, str]:
+def _key(name: str, diff: str) -> str:
+    """A mutant by what it changes, the same at any commit where its function holds the
+    mutated line: the function's part of the name and the changed lines as
+    :func:`_mutation` writes them, less their comments, e.g.
+    ``platoon_env.sim.x__step: - a = b / + a = None``."""
+    rows = [ln for ln in diff.splitlines()
+            if ln[:1] in "-+" and not ln.startswith(("---", "+++"))]
+    text = " / ".join(f"{ln[0]} {re.sub(r'  # .*$', '', ln[1:]).strip()}" for ln in rows)
+    return f"{name.split('__mutmut_')[0]}: {text}"
+
+
+def _carried(runs: list[dict]) -> dict[str, dict[str, str]]:
+    """Module -> (:func:`_key` -> the mutant's name and the commit it names) of the
+    survivors in the --json files of runs at the commit :data:`EQUIVALENT` names refer to
+    (``--carry``); refused where one key is two mutants of a run."""
+    out: dict[str, dict[str, str]] = {}
+    for run in runs:
+        for module, source in run["sources"].items():
+            dotted = module.removesuffix(".py").replace("/", ".")
+            keys = out.setdefault(dotted, {})
+            for n, diff in run["diffs"].items():
+                if _module_of(n) == dotted:
+                    key = _key(n, diff)
+                    if key in keys:
+                        raise SystemExit(f"--carry: {keys[key]} and {n} are one key: {key}")
+                    keys[key] = f"{n} ({source.split()[0]})"
+    return out
+
+
+def _verdict(name: str, run: dict,
+             carried: dict[str, dict[str, str]] | None = None) -> tuple[str, str]:
     """(category, text) of one mutant that a first run did not kill; equivalent ones
-    are labelled E1, E2, ... in the order of :data:`EQUIVALENT`."""
+    are labelled E1, E2, ... in the order of :data:`EQUIVALENT`. ``carried``
+    (:func:`_carried`): for its modules, whose names in :data:`EQUIVALENT` refer to
+    another commit, a mutant is matched by :func:`_key` only (to its earlier name, or to a
+    key in :data:`EQUIVALENT`), never by its own name."""
     if run["killed_by"].get(name):
         return "killed", f"killed by `{run['killed_by'][name]}`"
     if run["verdicts"].get(name) == "killed":
         return "killed", "killed (no single failing test found on rerun)"
+    key = _key(name, run["diffs"][name]) if name in run["diffs"] else ""
+    keys = (carried or {}).get(_module_of(name))
+    before = keys.get(key, "") if keys is not None else ""
+    old = before.split()[0] if before else ""
     for k, (reason, names) in enumerate(EQUIVALENT.items(), start=1):
-        if name in names:
+        if key in names or (keys is None and name in names):
             return reason, f"equivalent (E{k})"
+        if old and old in names:
+            at = before.split()[1][1:-1]
+            return reason, f"equivalent (E{k}; {old.rpartition('.')[2]} at {at})"
     return "none", f"**no verdict yet** ({run['verdicts'].get(name, 'not in the rerun')})"
 
 
-def survivors_markdown(runs: list[Path]) -> str:
+def survivors_markdown(runs: list[Path], carry: list[Path] | None = None) -> str:
     """docs/mutation_survivors.md from the --json files of reruns made with --killed-by:
     every mutant the first run did not kill, with its line, the mutation and its verdict
-    (the test that kills it now, or why it is equivalent: :data:`EQUIVALENT`)."""
+    (the test that kills it now, or why it is equivalent: :data:`EQUIVALENT`). ``carry``:
+    the --json files of earlier runs of modules that changed since, at the commit whose
+    names :data:`EQUIVALENT` holds (:func:`_verdict`)."""
     data = [json.loads(p.read_text()) for p in runs]
+    carried = _carried([json.loads(p.read_text()) for p in carry or []])
     out = ["# Mutation survivors", "",
            "Generated by `python scripts/mutation.py --survivors-md docs/mutation_survivors.md "
-           + " ".join(p.name for p in runs) + "` from the `--json` files of reruns made with "
-           "`--killed-by ... --only-not-killed` (docs/testing.md, \"Mutation testing\"). "
-           "Every mutant that the first run did not kill, with the test that kills it now or "
-           "why it is an equivalent mutant (E1, E2, ...: the reasons below). Lines refer to "
-           "the module at the commits named (the module did not change between them).", ""]
+           + " ".join(p.name for p in runs)
+           + "".join(f" --carry {p.name}" for p in carry or [])
+           + "` from the `--json` files of reruns made with `--killed-by ... "
+           "--only-not-killed` (docs/testing.md, \"Mutation testing\"). Every mutant that "
+           "the first run did not kill, with the test that kills it now or why it is an "
+           "equivalent mutant (E1, E2, ...: the reasons below). Lines refer to "
+           "the module at the commits named (the module did not change between them)."
+           + (" The verdicts of " + ", ".join(sorted(carried)) + " are carried over from "
+              "the earlier run in " + " ".join(p.name for p in carry or []) + " by function "
+              "and mutated line (`--carry`; \"E3; x_f__mutmut_52 at C\": the same mutation "
+              "of the same function, named so in the run at commit C)." if carried else ""),
+           ""]
     body: list[str] = []
     counts: dict[str, dict[str, int]] = {}
     totals: dict[str, tuple[int, int]] = {}
@@ -554,7 +669,7 @@ def survivors_markdown(runs: list[Path]) -> str:
             body += ["", f"## {dotted} (first run at {first}, rerun at {source})", "",
                      "| line | mutant | mutation | verdict |", "|---|---|---|---|"]
             for n in names:
-                cat, text = _verdict(n, run)
+                cat, text = _verdict(n, run, carried)
                 row[cat] = row.get(cat, 0) + 1
                 mutation = _mutation(run["diffs"][n]).replace("|", "\\|")
                 body.append(f"| {run['lines'].get(n, '?')} | {n.rpartition('.')[2]} | "
@@ -594,6 +709,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--survivors-md", type=Path, default=None, metavar="MD",
                    help="write the per-survivor list from the --json files given as "
                         "arguments (no mutmut run)")
+    p.add_argument("--carry", type=Path, nargs="+", default=[], metavar="JSON",
+                   help="with --survivors-md: --json files of earlier runs of modules that "
+                        "changed since, at the commit EQUIVALENT's names refer to; their "
+                        "verdicts go over by function and mutated line")
     p.add_argument("--planted", action="store_true",
                    help="run the hand-planted bugs (PLANTED) instead of mutmut")
     p.add_argument("mutants", nargs="*",
@@ -606,7 +725,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.planted:
         return _planted(work.with_name(work.name + "-planted"), a.worktree)
     if a.survivors_md is not None:
-        a.survivors_md.write_text(survivors_markdown([Path(m) for m in a.mutants]))
+        a.survivors_md.write_text(survivors_markdown([Path(m) for m in a.mutants], a.carry))
         return 0
     unknown = [m for m in a.modules if m not in CORE]
     if unknown:
