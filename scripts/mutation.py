@@ -436,9 +436,9 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "irfft's default length 2 (m - 1) equals nfft (rfft of an even nfft gives "
     "m = nfft/2 + 1 bins)": (f"{_RO}_conv__mutmut_11", f"{_RO}_conv__mutmut_14",
                              f"{_RO}_corr__mutmut_15", f"{_RO}_corr__mutmut_18"),
-    "the `br is not None` guard fires only for an empty seed list, which raises either way "
-    "(AssertionError vs AttributeError; docs/testing.md reports this as a missing "
-    "argument check)": _names(_NC, "nash_conv", 14),
+    "the `br is not None` guard fires only for an empty seed list, which raised either way at "
+    "the commit mutated (AssertionError vs AttributeError); since d09f3c2 an empty list is a "
+    "ValueError before the loop and the guard is unreachable": _names(_NC, "nash_conv", 14),
     "the message of an unreachable error (game_config never ends an episode early)":
         _names(_NC, "nash_conv", 23, 24),
     "x=r.x is the trajectory best_response integrates from x0 and u itself, bit for bit "
