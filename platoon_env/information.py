@@ -72,6 +72,7 @@ __all__ = [
     "init",
     "obs_dim",
     "obs_fields",
+    "topology_fields",
     "remote_sources",
     "step",
 ]
@@ -110,9 +111,15 @@ EXTRA_FIELDS: dict[str, tuple[str, ...]] = {
 LINKS = ("predecessor", "remote")
 
 
+def topology_fields(topology: str) -> tuple[str, ...]:
+    """The observation layout under ``topology``: the 12 base fields, then the
+    topology's (:data:`EXTRA_FIELDS`)."""
+    return BASE_FIELDS + EXTRA_FIELDS[topology]
+
+
 def obs_fields(config: PlatoonConfig) -> tuple[str, ...]:
-    """The observation layout of ``config``: the 12 base fields, then its topology's."""
-    return BASE_FIELDS + EXTRA_FIELDS[config.topology]
+    """The observation layout of ``config``: :func:`topology_fields` of its topology."""
+    return topology_fields(config.topology)
 
 
 def obs_dim(config: PlatoonConfig) -> int:

@@ -109,7 +109,7 @@ class AgentSpec:
     def env_fields(self) -> tuple[str, ...]:
         """The env observation fields the actor reads, in order (the first
         ``len(env_fields)`` of the env's :func:`platoon_env.information.obs_fields`)."""
-        return sim.OBS_FIELDS + information.EXTRA_FIELDS[self.topology]
+        return information.topology_fields(self.topology)
 
     @property
     def obs_dim(self) -> int:

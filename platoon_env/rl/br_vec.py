@@ -46,7 +46,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from platoon_env import sim
 from platoon_env.batch import PlatoonBatch
 from platoon_env.config import PlatoonConfig
-from platoon_env.information import EXTRA_FIELDS
+from platoon_env.information import EXTRA_FIELDS, topology_fields
 from platoon_env.model import model_of
 from platoon_env.rl.shaping import LQPotential
 from platoon_env.spaces import observation_space
@@ -91,7 +91,7 @@ class BRSpec:
     @property
     def env_dim(self) -> int:
         """D, the width of the env observations it reads (12, or 16 with a topology)."""
-        return sim.OBS_DIM + len(EXTRA_FIELDS[self.topology])
+        return len(topology_fields(self.topology))
 
     @property
     def obs_dim(self) -> int:
