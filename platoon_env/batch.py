@@ -143,6 +143,9 @@ class Transition(NamedTuple):
     reset_rows: Rows  # platoons reset during this call
     final_state: sim.SimState | None  # SAME_STEP: the state at the episode end (all B)
     final_obs: F32 | None  # SAME_STEP: (len(reset_rows), N, 12) last observations
+    #: SAME_STEP: the information infos (:meth:`PlatoonBatch.info_columns`, rows
+    #: ``reset_rows``) of the episodes' last step; {} with perfect information
+    final_info: dict[str, Any] | None
 
 
 class PlatoonBatch:
@@ -168,8 +171,9 @@ class PlatoonBatch:
         self.info: information.InfoState | None = None
         #: (state, its observation fields, its perfect-information observations or
         #: None) from the last full step, used (once) by :meth:`observe` while that
-        #: state is current (sim.step_observe)
-        self._fields: tuple[sim.SimState, F64, F32 | None] | None = None
+        #: state is current (sim.step_observe; the fields are None when the
+        #: observations were made with the step)
+        self._fields: tuple[sim.SimState, F64 | None, F32 | None] | None = None
         self._buffer: F64 | None = None  # the fields' buffer, reused step after step
 
     def seed(self, seeds: Seeds, idx: Rows) -> None:
@@ -299,6 +303,7 @@ class PlatoonBatch:
         if cached is not None and cached[0] is self.state:  # fields of this very state
             if cached[2] is not None:  # made with the step (never returned before)
                 return cached[2]
+            assert cached[1] is not None
             return sim.observation(self.model, self.state, cached[1], self.info)
         return sim.observe(self.model, self.state, self.info)
 
@@ -330,7 +335,7 @@ class PlatoonBatch:
             if not np.count_nonzero(ended):  # (a fraction of the time of .any())
                 result = self.step(u)
                 return Transition(self.observe(), result.reward, result.terminated,
-                                  result.truncated, no_rows, None, None)
+                                  result.truncated, no_rows, None, None, None)
             rows = np.flatnonzero(ended)
             if rows.size == B:  # every platoon ended together (fixed horizon): no step
                 reward = np.zeros((B, self.config.n_followers))
@@ -342,7 +347,8 @@ class PlatoonBatch:
                     result.reward, result.terminated, result.truncated
                 )
             self.reset(rows)
-            return Transition(self.observe(), reward, terminated, truncated, rows, None, None)
+            return Transition(self.observe(), reward, terminated, truncated, rows, None, None,
+                              None)
         if mode is not AutoresetMode.SAME_STEP:
             raise ValueError(f"mode must be NEXT_STEP or SAME_STEP, got {mode!r}")
         result = self.step(u)
@@ -350,9 +356,10 @@ class PlatoonBatch:
         ended = result.terminated | result.truncated
         if not ended.any():
             return Transition(obs, result.reward, result.terminated, result.truncated,
-                              no_rows, None, None)
+                              no_rows, None, None, None)
         rows = np.flatnonzero(ended)
         final_obs = obs[rows]
+        final_info = {key: v[rows] for key, v in self.info_columns().items()}
         self.reset(rows)
         fresh = self.observe()
         if rows.size == B:
@@ -360,4 +367,4 @@ class PlatoonBatch:
         else:
             obs[rows] = fresh[rows]
         return Transition(obs, result.reward, result.terminated, result.truncated, rows,
-                          result.state, final_obs)
+                          result.state, final_obs, final_info)

@@ -80,6 +80,14 @@ def _sum_in_order(r: F64) -> F64:
     return out
 
 
+def _cleared(flags: Bools, rows: NDArray[np.intp]) -> Bools:
+    """A copy of ``flags`` (B, N) with the rows ``rows`` False (copy on write: the infos
+    handed out hold the old array)."""
+    out = flags.copy()
+    out[rows] = False
+    return out
+
+
 class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     """B platoons, each one sub-env equal to :class:`~platoon_env.gym_env.CentralizedPlatoonEnv`.
 
@@ -112,7 +120,10 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     ``_key``: all True after ``step``, the reset mask after ``reset``. With imperfect
     information (:mod:`platoon_env.information`) also ``sensor_noise`` (B, N, 3),
     ``v2v_received`` (B, N, C), ``v2v_age``, ``v2v_lost``, ``v2v_lost_total``
-    (B, N, L), as the ParallelEnv's per-agent infos.
+    (B, N, L), as the ParallelEnv's per-agent infos. Every array of the infos is
+    read-only (writing to one raises ``ValueError``; ``.copy()`` gives a writable one)
+    and keeps its values after later steps: the env hands out the state's own arrays,
+    which it never writes to, instead of copying them each step.
 
     ## Arguments
     ``PlatoonVectorEnv(num_envs=1, config=None, scenario="paper_random",
@@ -150,8 +161,12 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.action_map = ActionMap.of(config)
-        self._clipped = np.zeros((self.num_envs, n), dtype=bool)  # (B, N)
+        #: (B, N) the clipped actions of the last step; handed out (read-only) in the
+        #: infos, so never written to: a reset replaces it
+        self._clipped = np.zeros((self.num_envs, n), dtype=bool)
         self._action_shape = (self.num_envs, n)
+        self._all_rows = np.ones(self.num_envs, dtype=bool)  # the masks of a step
+        self._all_rows.flags.writeable = False
 
     # -------------------------------------------------------------- API
     def reset(
@@ -184,7 +199,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         super().reset(seed=int(seed) if int_seed else None)  # type: ignore[arg-type]
         self.batch.seed(seed, rows)
         self.batch.reset(rows, initial_state)
-        self._clipped[rows] = False
+        self._clipped = _cleared(self._clipped, rows)
         obs = self.batch.observe().reshape(B, -1)
         return obs, self._infos(mask)
 
@@ -197,22 +212,21 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         u, self._clipped = self.action_map.inputs(a, self.batch.ended)
         t = self.batch.autoreset_step(u, AutoresetMode.NEXT_STEP)
         if t.reset_rows.size:
-            self._clipped[t.reset_rows] = False
+            self._clipped = _cleared(self._clipped, t.reset_rows)
         obs = t.obs.reshape(self.num_envs, -1)
         return obs, _sum_in_order(t.reward), t.terminated, t.truncated, self._infos(None)
 
     def _infos(self, mask: Bools | None) -> dict[str, Any]:
-        """Dict of (B, N) arrays; fresh copies, so that a caller's edits cannot reach
-        the state (whose arrays the core may carry over from step to step). The float
-        and the boolean columns are copied in one call each, the masks made in one
-        (each key gets its own row of a fresh array)."""
+        """Dict of (B, N) arrays, each with its (B,) mask; every array read-only (a
+        caller's edit raises instead of reaching the state). The columns are the
+        state's own arrays, which the core never writes to once built (a step makes new
+        ones, a partial reset copies on write: batch._put_rows), so they stay the values
+        of this step; no copy is made. The masks of a step are one cached all-True
+        array; those of a reset one read-only copy of its mask."""
         s = self.batch.state
         assert s is not None
-        B = self.num_envs
-        floats = np.concatenate((s.effort, s.terminal, s.collision_cost, s.min_gap))
-        flags = np.concatenate((s.collided, self._clipped))
-        values = [sim.pi(s), floats[:B], floats[B:2 * B], floats[2 * B:3 * B],  # in the
-                  floats[3 * B:], flags[:B], flags[B:]]  # order of INFO_KEYS
+        values = [sim.pi(s), s.effort, s.terminal, s.collision_cost,  # in the order
+                  s.min_gap, s.collided, self._clipped]  # of INFO_KEYS
         keys = _MASKED_KEYS
         # imperfect information: what was measured, received and lost (B, N, ...)
         extra = self.batch.info_columns()
@@ -220,14 +234,16 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
             keys = keys + tuple((key, "_" + key) for key in extra)
             values += extra.values()
         if mask is None:
-            masks = np.ones((len(values), B), dtype=bool)
+            rows = self._all_rows
         else:
-            masks = np.empty((len(values), B), dtype=bool)
-            masks[...] = mask
+            rows = mask.copy()
+            rows.flags.writeable = False
         infos: dict[str, Any] = {}
-        for (key, mask_key), value, row in zip(keys, values, masks, strict=True):
-            infos[key] = value
-            infos[mask_key] = row
+        for (key, mask_key), value in zip(keys, values, strict=True):
+            view = value.view()
+            view.flags.writeable = False
+            infos[key] = view
+            infos[mask_key] = rows
         return infos
 
     def render(self) -> tuple[Any, ...] | None:

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_random
 from platoon_env.batch import PlatoonBatch, check_count
+from platoon_env.scenarios import REALISTIC_INFORMATION
 
 SEED = 7
 
@@ -102,7 +103,7 @@ def test_autoreset_next_step_against_manual_protocol() -> None:
         u = np.clip(random_actions(rng, (B, cfg.n_followers)), -1, 1) * cfg.u_max
         np.testing.assert_array_equal(auto.ended, pending)
         t = auto.autoreset_step(u, AutoresetMode.NEXT_STEP)
-        assert t.final_state is None and t.final_obs is None
+        assert t.final_state is None and t.final_obs is None and t.final_info is None
         np.testing.assert_array_equal(t.reset_rows, np.flatnonzero(pending))
         if pending.all():
             ref.reset(np.flatnonzero(pending))
@@ -129,10 +130,13 @@ def test_autoreset_next_step_against_manual_protocol() -> None:
     assert n_partial > 0
 
 
-def test_autoreset_same_step_against_manual_protocol() -> None:
+@pytest.mark.parametrize("information", [{}, dict(REALISTIC_INFORMATION,
+                                                    topology="predecessor_leader")])
+def test_autoreset_same_step_against_manual_protocol(information: dict[str, Any]) -> None:
     """SAME_STEP: every platoon is stepped; those that end are reset in the same call,
-    their last observation and state come back in final_obs / final_state."""
-    cfg = scenario_config("crashy")
+    their last observation, state and information infos come back in final_obs /
+    final_state / final_info (perfect information: {})."""
+    cfg = scenario_config("crashy", **information)
     B = 4
     auto, ref = _two_batches(cfg, B)
     rng = np.random.default_rng(4)
@@ -152,9 +156,15 @@ def test_autoreset_same_step_against_manual_protocol() -> None:
             assert t.final_state is not None and t.final_obs is not None
             np.testing.assert_array_equal(t.final_obs, last[ended])
             np.testing.assert_array_equal(t.final_state.x, res.state.x)
+            assert t.final_info is not None
+            columns = ref.info_columns()  # the reference's, before its reset
+            assert sorted(t.final_info) == sorted(columns)
+            assert bool(columns) == bool(information)
+            for key, v in columns.items():
+                np.testing.assert_array_equal(t.final_info[key], v[ended], err_msg=key)
             ref.reset(np.flatnonzero(ended))
         else:
-            assert t.final_state is None and t.final_obs is None
+            assert t.final_state is None and t.final_obs is None and t.final_info is None
         np.testing.assert_array_equal(t.obs, ref.observe())
         assert not auto.ended.any()
     assert n_ends > B

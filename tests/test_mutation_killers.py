@@ -590,19 +590,6 @@ def test_sb3_close_and_whole_env_methods() -> None:
         venv.reset()  # usable again after close
 
 
-def test_sb3_ended_info_is_empty_before_any_reset() -> None:
-    """The batch's ended_info (the information infos of the episodes that just ended) is
-    {} until a reset has replaced a state, as documented, and {} with perfect
-    information after one."""
-    pytest.importorskip("stable_baselines3")
-    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
-
-    venv = PlatoonSB3VecEnv(num_platoons=2)
-    assert venv.batch.ended_info == {}
-    venv.reset()
-    assert venv.batch.ended_info == {}
-
-
 # ---------------------------------------------------------------- nashconv, best_response
 def _replay_pi(cfg: PlatoonConfig, x0: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(J (N,), y(T) (N, 3)): the env's PI and terminal errors under inputs u (K, N+1),

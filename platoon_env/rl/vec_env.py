@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn
 
 from platoon_env import information, sim
-from platoon_env.batch import PlatoonBatch, Rows
+from platoon_env.batch import PlatoonBatch
 from platoon_env.config import PlatoonConfig
 from platoon_env.rl.agent import AgentIO, AgentSpec, feature_space
 from platoon_env.spaces import ActionMap, action_space, adapter_config, observation_space
@@ -48,25 +48,6 @@ F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 #: Sub-env indices as SB3 passes them: all (None), one, or several.
 Indices = None | int | Iterable[int]
-
-
-class _EndInfoBatch(PlatoonBatch):
-    """A :class:`~platoon_env.batch.PlatoonBatch` that keeps, at every reset, the
-    information infos (:meth:`~platoon_env.batch.PlatoonBatch.info_columns`) of the
-    state it replaces: under SAME_STEP autoreset, those of the episodes that just ended,
-    which :class:`~platoon_env.batch.Transition` does not carry (it has their final
-    state and observations, not their information state)."""
-
-    def __init__(self, config: PlatoonConfig, num_platoons: int) -> None:
-        super().__init__(config, num_platoons)
-        #: info_columns() as they were before the latest reset ({}: none yet, or
-        #: perfect information)
-        self.ended_info: dict[str, Any] = {}
-
-    def reset(self, idx: Rows | None = None, initial_state: Any = None) -> None:
-        before = self.info_columns()
-        super().reset(idx, initial_state)
-        self.ended_info = before
 
 
 class PlatoonSB3VecEnv(VecEnv):
@@ -127,7 +108,7 @@ class PlatoonSB3VecEnv(VecEnv):
         config = adapter_config(config, scenario, overrides)
         self.config = config
         self.render_mode: str | None = None
-        self.batch = _EndInfoBatch(config, num_platoons)
+        self.batch = PlatoonBatch(config, num_platoons)
         self.num_platoons = self.batch.num_platoons
         self.n_followers = config.n_followers
         #: D, the width of a follower's observation (information.obs_dim(config))
@@ -254,10 +235,9 @@ class PlatoonSB3VecEnv(VecEnv):
         # platoons that ended report their episode's last step)
         columns = self.batch.info_columns()
         if columns:
-            ended = self.batch.ended_info
             for key, v in columns.items():
-                if t.reset_rows.size:
-                    v[t.reset_rows] = ended[key][t.reset_rows]
+                if t.final_info is not None:
+                    v[t.reset_rows] = t.final_info[key]
                 flat = v.reshape(self.num_envs, *v.shape[2:])
                 for j, info in enumerate(infos):
                     info[key] = flat[j]
