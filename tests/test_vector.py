@@ -575,6 +575,42 @@ def test_vector_env_observations_are_fresh_contiguous_arrays() -> None:
         np.testing.assert_array_equal(a, b)
 
 
+
+@pytest.mark.parametrize("information", [{}, dict(sensor_noise=(0.1, 0.1, 0.05),
+                                                    v2v_delay=1, packet_loss=0.2)])
+def test_vector_env_infos_are_read_only_and_keep_their_values(
+    information: dict[str, Any],
+) -> None:
+    """Every info array (the state's own, not a copy) refuses writes, and the infos of
+    a step keep their values through later steps, partial and next-step autoresets and
+    resets with a mask (copy on write: nothing handed out is written to again)."""
+    cfg = _config("crashy", **information)
+    B = 4
+    env = PlatoonVectorEnv(num_envs=B, config=cfg)
+    obs, infos = env.reset(seed=SEED)
+    rng = np.random.default_rng(3)
+    kept = [(infos, {k: np.array(v, copy=True) for k, v in infos.items()})]
+    n_resets = 0
+    for k in range(3 * cfg.n_steps):
+        if k % 7 == 6:
+            _, infos = env.reset(options={"reset_mask": np.arange(B) % 2 == k % 2})
+        else:
+            _, _, term, trunc, infos = env.step(_actions(rng, (B, cfg.n_followers)))
+            n_resets += int((term | trunc).sum())
+        kept.append((infos, {key: np.array(v, copy=True) for key, v in infos.items()}))
+    assert n_resets > B  # partial autoresets happened
+    for held, values in kept:
+        assert held.keys() == values.keys()
+        for key, v in held.items():
+            np.testing.assert_array_equal(v, values[key], err_msg=key)
+    last = kept[-1][0]
+    assert len(last) == 2 * len(INFO_KEYS) + (10 if information else 0)
+    for key, v in last.items():
+        with pytest.raises(ValueError, match="read-only"):
+            v[...] = v
+        assert not v.flags.writeable, key
+
+
 #: The blocked-step test's configs: SCENARIOS (terminal and shaped rewards, running and
 #: terminal collision avoidance, penalties, collisions that end episodes at different
 #: steps), plus a leader profile and imperfect information.
