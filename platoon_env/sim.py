@@ -34,8 +34,9 @@ constant of the initial state alone, reported as ``shaping_offset`` = -Phi_0.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -298,10 +299,18 @@ def step(model: Model, state: SimState, u_followers: F64, *,
     return _step(model, state, np.asarray(u_followers, dtype=float), None, block_vehicles, None)
 
 
+@overload
+def step_observe(model: Model, state: SimState, u_followers: F64, out: F64 | None = None, *,
+                 block_vehicles: int | None = None, observations: None = None,
+                 ) -> tuple[StepResult, F64]: ...
+@overload
+def step_observe(model: Model, state: SimState, u_followers: F64, out: F64 | None = None, *,
+                 block_vehicles: int | None = None, observations: NDArray[np.float32],
+                 ) -> tuple[StepResult, F64 | None]: ...
 def step_observe(
     model: Model, state: SimState, u_followers: F64, out: F64 | None = None, *,
     block_vehicles: int | None = None, observations: NDArray[np.float32] | None = None,
-) -> tuple[StepResult, F64]:
+) -> tuple[StepResult, F64 | None]:
     """:func:`step`, and the perfect-information observation fields of the new state,
     (12, B (N+1)) float64 on the flat vehicle axis (for :func:`observation`): one pass
     shares the component differences between the observation and the errors, and the
@@ -312,11 +321,17 @@ def step_observe(
     once, there), else a new one. ``block_vehicles``: as :func:`step`.
     ``observations``: a (B, N, 12) float32 array to fill, block by block, with the
     perfect-information observations of the new state (what :func:`observation` makes
-    of the fields without an information state; the same bits).
+    of the fields without an information state; the same bits). Then, unless the reward
+    is shaped (its potential is computed from the fields of the whole batch), nothing
+    reads the float64 fields after their block has cast them: each block computes them
+    in one scratch of a block (:func:`_scratch_fields`, not 96 bytes a vehicle written to
+    memory), ``out`` is left untouched, and the fields returned are None.
     """
     x = state.x
-    F = fields_buffer(model, x.shape[0]) if out is None else out
     u = np.asarray(u_followers, dtype=float)
+    if observations is not None and model.config.reward_mode != "shaped":
+        return _step(model, state, u, None, block_vehicles, observations), None
+    F = fields_buffer(model, x.shape[0]) if out is None else out
     return _step(model, state, u, F, block_vehicles, observations), F
 
 
@@ -325,6 +340,17 @@ def fields_buffer(model: Model, B: int) -> F64:
     per-vehicle constants (fields 9-11: omega, mu, tau) already in place."""
     F = np.empty((OBS_DIM, B * (model.n_followers + 1)))
     F[9:12] = _tiled(model, B)["static"]
+    return F
+
+
+def _scratch_fields(model: Model, B: int) -> F64:
+    """A :func:`fields_buffer` of B platoons (a block's) that every step of ``model`` in
+    this thread reuses (cached: no large array allocated a step), its scratch slots 0."""
+    key = ("scratch_fields", B, threading.get_ident())
+    F: F64 | None = model.cache.get(key)
+    if F is None:
+        F = model.cache[key] = fields_buffer(model, B)
+        F[:9] = 0.0
     return F
 
 
@@ -370,15 +396,19 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     target = STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles
     n_blocks = min(B, max(1, round(B * n1 / target)))
     per = -(-B // n_blocks)  # platoons a block, as equal as may be
+    scratch = F is None and obs is not None  # fields in a block's scratch (step_observe)
     if per >= B:  # one block
-        _step_block(model, state, u_followers, k_new, k0, X, out, F, obs)
+        _step_block(model, state, u_followers, k_new, k0, X, out,
+                    _scratch_fields(model, B) if scratch else F, obs)
     else:
         for b0 in range(0, B, per):
             blk = slice(b0, b0 + per)
+            b1 = min(b0 + per, B)
             _step_block(model, SimState._make(f[blk] for f in state), u_followers[blk],
                         k_new[blk], k0, X[:, blk],
                         _StepOut._make(None if f is None else f[blk] for f in out),
-                        None if F is None else F[:, b0 * n1:min(b0 + per, B) * n1],
+                        _scratch_fields(model, b1 - b0) if scratch
+                        else None if F is None else F[:, b0 * n1:b1 * n1],
                         None if obs is None else obs[blk])
 
     effort, reward = out.effort, out.reward

@@ -329,6 +329,20 @@ def test_step_observe_equals_step_then_observe(name: str) -> None:
         obs = sim.observe(model, plain.state)
         assert obs.dtype == np.float32 and obs.flags.c_contiguous
         assert _bits(sim.observation(model, fused.state, F)) == _bits(obs)
+        # with the observations: the fields only where the shaped reward needs them (else
+        # they are computed in a cached scratch of a block, ``out`` left alone, None)
+        filled = np.full_like(obs, np.nan)
+        before = buffer.copy()
+        fused, F_obs = sim.step_observe(model, state, u, out=buffer, observations=filled)
+        _assert_same_state(fused.state, plain.state)
+        for x, y in zip(fused[1:], plain[1:], strict=True):
+            assert _bits(x) == _bits(y)
+        assert _bits(filled) == _bits(obs)
+        if cfg.reward_mode == "shaped":
+            assert F_obs is buffer
+            assert _bits(sim.observation(model, fused.state, F_obs)) == _bits(obs)
+        else:
+            assert F_obs is None and _bits(buffer) == _bits(before)
         assert _bits(sim.free_errors(model, fused.state.x, fused.state.k)) == _bits(
             sim.free_errors(model, np.array(plain.state.x, order="C"), plain.state.k))
         state = plain.state
@@ -402,7 +416,10 @@ def test_blocked_step_equals_the_unblocked_step(name: str) -> None:
                     for x, y in zip(res[1:], ref[1:], strict=True):
                         assert _bits(x) == _bits(y)
                 assert _bits(obs) == _bits(obs_ref)
-                assert _bits(sim.observation(model, fused.state, F)) == _bits(obs_ref)
+                if cfg.reward_mode == "shaped":  # the potential needs the batch's fields
+                    assert _bits(sim.observation(model, fused.state, F)) == _bits(obs_ref)
+                else:  # computed block by block in a scratch: not returned
+                    assert F is None
         collided |= bool(ref.state.in_collision.any())
         state = ref.state
     assert collided
