@@ -18,11 +18,23 @@ from platoon_env.config import PlatoonConfig
 from platoon_env.env import PlatoonParallelEnv
 from platoon_env.spaces import adapter_config, joint_action_space, joint_observation_space
 
-__all__ = ["INFO_KEYS", "CentralizedPlatoonEnv"]
+__all__ = ["INFO_KEYS", "CentralizedPlatoonEnv", "joint_reward"]
 
 #: The per-vehicle info keys of the centralised views (arrays of shape (N,); (B, N) in
 #: :class:`platoon_env.vector.PlatoonVectorEnv`).
 INFO_KEYS = ("pi", "effort", "terminal", "collision_cost", "min_gap", "collided", "clipped")
+
+
+
+def joint_reward(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The reward of a centralised agent, sum_i r_i, from the followers' rewards
+    r (..., N) in vehicle order: numpy's ``np.add.reduce`` over the last axis, that is
+    r_1 + (pairwise sum of r_2..r_N) (in vehicle order up to N = 8). A batch (B, N) gives, row
+    by row, the bits of one platoon's (N,) (tests/test_vector.py), so that
+    :class:`platoon_env.vector.PlatoonVectorEnv` and this env agree bit for bit; a
+    contiguous reduction costs a fraction of a sum in strict vehicle order at large B N.
+    """
+    return np.add.reduce(r, axis=-1)
 
 
 class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -41,7 +53,8 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     (the bounds are the agents' own, :func:`platoon_env.spaces.joint_observation_space`).
 
     ## Rewards
-    Sum over followers of the ParallelEnv's rewards (return = -sum_i J_i).
+    Sum over followers of the ParallelEnv's rewards (:func:`joint_reward`;
+    return = -sum_i J_i).
 
     ## Starting State / Episode End
     As the ParallelEnv: ``terminated=True`` at t = T (T is part of the game, so the
@@ -108,7 +121,7 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         first = self.par.possible_agents[0]
         return (
             self._flat(obs),
-            float(sum(rew.values())),
+            float(joint_reward(np.array(list(rew.values())))),
             bool(term[first]),
             bool(trunc[first]),
             self._stack(infos),

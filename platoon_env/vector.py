@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 from platoon_env import sim
 from platoon_env.batch import PlatoonBatch, Seeds
 from platoon_env.config import PlatoonConfig
-from platoon_env.gym_env import INFO_KEYS
+from platoon_env.gym_env import INFO_KEYS, joint_reward
 from platoon_env.spaces import (
     ActionMap,
     adapter_config,
@@ -64,20 +64,6 @@ Bools = NDArray[np.bool_]
 
 #: Each info key with its mask's name ("_key"), in INFO_KEYS order, formed once.
 _MASKED_KEYS = tuple((key, "_" + key) for key in INFO_KEYS)
-
-
-def _sum_in_order(r: F64) -> F64:
-    """Row sums of r (B, N) added in vehicle order, ((r_1 + r_2) + r_3) + ..., exactly as
-    CentralizedPlatoonEnv's Python ``sum`` (numpy's row ``sum`` is pairwise for N >= 8):
-    column by column for up to 4 followers, else by reducing a C-contiguous (N, B) copy
-    over axis 0, which accumulates row after row (the same additions)."""
-    n = r.shape[1]
-    if n == 1 or n > 4:
-        return np.add.reduce(np.ascontiguousarray(r.T), axis=0)
-    out = np.add(r[:, 0], r[:, 1])
-    for i in range(2, n):
-        np.add(out, r[:, i], out=out)
-    return out
 
 
 def _cleared(flags: Bools, rows: NDArray[np.intp]) -> Bools:
@@ -104,8 +90,9 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     observations (:data:`platoon_env.sim.OBS_FIELDS`) in vehicle order.
 
     ## Rewards
-    (B,) float64: per platoon the sum over followers of their rewards, summed in
-    vehicle order like CentralizedPlatoonEnv (return = -sum_i J_i).
+    (B,) float64: per platoon the sum over followers of their rewards, bit for bit
+    CentralizedPlatoonEnv's (:func:`platoon_env.gym_env.joint_reward`; return =
+    -sum_i J_i).
 
     ## Starting State / Episode End
     As the ParallelEnv, per platoon; see the module docstring for seeding and next-step
@@ -214,7 +201,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         if t.reset_rows.size:
             self._clipped = _cleared(self._clipped, t.reset_rows)
         obs = t.obs.reshape(self.num_envs, -1)
-        return obs, _sum_in_order(t.reward), t.terminated, t.truncated, self._infos(None)
+        return obs, joint_reward(t.reward), t.terminated, t.truncated, self._infos(None)
 
     def _infos(self, mask: Bools | None) -> dict[str, Any]:
         """Dict of (B, N) arrays, each with its (B,) mask; every array read-only (a

@@ -7,7 +7,8 @@ References: B independent ``PlatoonParallelEnv``s (per-vehicle view) and Gymnasi
 defines the next-step autoreset and dict-of-arrays infos that ``PlatoonVectorEnv`` must
 reproduce. Equality is exact (``np.array_equal`` / ``data_equivalence(exact=True)``):
 every platoon of a batch goes through the same elementwise core operations as a batch of
-one, and the centralised reward is summed in vehicle order like Python's ``sum``.
+one, and the centralised reward (``gym_env.joint_reward``) gives a batch's rows the bits
+of one platoon's.
 """
 
 from __future__ import annotations
@@ -167,8 +168,11 @@ def test_vector_env_render_and_bad_arguments() -> None:
 @pytest.mark.parametrize("n", [1, 1000])
 def test_extreme_platoon_sizes(n: int) -> None:
     """N = 1 and N = 1000 followers: both vector envs run an episode and agree with
-    ParallelEnvs: observations, rewards (N >= 8 also checks the in-order sum of the
-    centralised reward) and every info column under its own name."""
+    ParallelEnvs: observations, rewards (the centralised reward: the ParallelEnv's
+    rewards added by ``gym_env.joint_reward``, pairwise at N = 1000) and every info
+    column under its own name."""
+    from platoon_env.gym_env import joint_reward
+
     cfg = PlatoonConfig(n_followers=n, horizon=0.5, dt=0.1, init_noise=(0.1, 0.1, 0.1),
                         action_scale="normalized")
     B = 2
@@ -183,7 +187,7 @@ def test_extreme_platoon_sizes(n: int) -> None:
         for b, e in enumerate(refs):
             o, r, _, _, inf = e.step({ag: a[b, i:i + 1] for i, ag in enumerate(agents)})
             assert np.array_equal(obs[b], np.concatenate([o[ag] for ag in agents]))
-            assert rew[b] == sum(r.values())
+            assert rew[b] == joint_reward(np.array([r[ag] for ag in agents]))
             for key in INFO_KEYS:  # every column under its own name
                 assert np.array_equal(infos[key][b], [inf[ag][key] for ag in agents]), key
     assert obs.shape == (B, n * 12) and term.all() and not trunc.any()
@@ -549,16 +553,28 @@ def test_sb3_bad_set_options_leaves_later_resets_working() -> None:
     assert np.array_equal(a, twin.reset())
 
 
-@pytest.mark.parametrize("n", [1, 2, 4, 5, 16])
-def test_reward_sum_adds_in_vehicle_order(n: int) -> None:
-    """The platoon reward is ((r_1 + r_2) + r_3) + ..., as CentralizedPlatoonEnv's
-    Python ``sum``, bit for bit, whichever way it is computed for this N."""
-    from platoon_env.vector import _sum_in_order
+@pytest.mark.parametrize("n", [1, 2, 4, 5, 9, 10, 16, 129, 300, 4096])
+def test_joint_reward_rows_equal_one_platoon(n: int) -> None:
+    """The platoon reward of a batch (B, N) is, row by row, the bits of one platoon's
+    (N,) (CentralizedPlatoonEnv's), whatever the batch, with a (B, N) view of a larger
+    array too; it is r_1 + ... + r_N within round-off (math.fsum, the exact sum), and in
+    vehicle order, ((r_1 + r_2) + r_3) + ..., up to N = 8."""
+    import math
+
+    from platoon_env.gym_env import joint_reward
 
     rng = np.random.default_rng(n)
-    r = rng.standard_normal((33, n)) * 10.0 ** rng.integers(-8, 8, (33, n))
-    ref = np.array([sum(row) for row in r.tolist()])
-    assert _sum_in_order(r).tobytes() == ref.tobytes()
+    r = rng.standard_normal((33, n)) * 10.0 ** rng.integers(-3, 3, (33, n))
+    rows = np.array([float(joint_reward(np.array(row))) for row in r.tolist()])
+    assert joint_reward(r).tobytes() == rows.tobytes()
+    wide = np.zeros((33, n + 3))
+    wide[:, 1:n + 1] = r
+    assert joint_reward(wide[:, 1:n + 1]).tobytes() == rows.tobytes()
+    exact = np.array([math.fsum(row) for row in r.tolist()])
+    scale = np.abs(r).sum(axis=1)
+    assert np.all(np.abs(rows - exact) <= 1e-15 * n * scale)
+    if n <= 8:
+        assert rows.tobytes() == np.array([sum(row) for row in r.tolist()]).tobytes()
 
 
 def test_vector_env_observations_are_fresh_contiguous_arrays() -> None:
