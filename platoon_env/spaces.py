@@ -289,9 +289,12 @@ class ActionMap:
         _check_real(arr, action, lambda m: agent)
         return float(arr.reshape(()))
 
-    def array(self, actions: Any, shape: tuple[int, ...], hint: str = "") -> F64:
-        """An action array of exactly ``shape`` -> float64 (entries agent by agent,
-        platoon after platoon: ``(N,)`` one platoon, ``(B, N)`` or ``(B N, 1)`` B of them).
+    def array(self, actions: Any, shape: tuple[int, ...], hint: str = ""
+              ) -> NDArray[np.floating[Any]]:
+        """An action array of exactly ``shape`` -> a float array (entries agent by agent,
+        platoon after platoon: ``(N,)`` one platoon, ``(B, N)`` or ``(B N, 1)`` B of them):
+        a float32 or float64 array as it is (not copied), any other real dtype cast to
+        float64 (:meth:`inputs` makes the float64 inputs).
 
         Raises ``ValueError`` for another shape (``hint`` is added to the message), and,
         naming the agent (and platoon), for an entry that is not a real number (bool,
@@ -300,7 +303,9 @@ class ActionMap:
         """
         if (type(actions) is np.ndarray and actions.dtype.kind in _REAL_KINDS
                 and actions.shape == shape):  # the fast, usual case
-            return actions.astype(np.float64, copy=False)
+            if actions.dtype == np.float32 or actions.dtype == np.float64:
+                return actions
+            return actions.astype(np.float64)
         try:
             arr = np.asarray(actions)
         except (TypeError, ValueError) as exc:  # ragged sequences
@@ -312,8 +317,11 @@ class ActionMap:
         _check_real(arr, actions, lambda m: self._where(m, arr.size))
         return arr.astype(np.float64)
 
-    def inputs(self, a: F64, skip: Bools | None = None) -> tuple[F64, Bools]:
-        """Actions a (B, n) -> (u (B, n) [m/s^2], clipped (B, n)).
+    def inputs(self, a: NDArray[np.floating[Any]], skip: Bools | None = None
+               ) -> tuple[F64, Bools]:
+        """Actions a (B, n) (float32 or float64) -> (u (B, n) float64 [m/s^2], clipped
+        (B, n)): u = scale min(max(a, -bound), bound), clipped = the entries that clipping
+        changed (for finite a: |a| > bound).
 
         Raises ``ValueError`` naming the agent (and platoon, for B > 1) for a non-finite
         action; rows where ``skip`` (B,) is True (platoons about to be reset, whose
@@ -330,9 +338,8 @@ class ActionMap:
                 raise ValueError(_not_finite(f"{self._name(int(i))}", a[b, i], where))
             a = np.where(finite, a, 0.0)
         bound = self.bound
-        u = np.maximum(a, -bound)
-        np.minimum(u, bound, out=u)
-        clipped = u != a  # for finite a: |a| > bound
+        u = np.clip(a, -bound, bound, dtype=np.float64)  # float32 a: exactly cast first
+        clipped = u != a  # (against a cast exactly to float64)
         if self.scale != 1.0:  # (a product with 1.0 is the identity, bit for bit)
             np.multiply(u, self.scale, out=u)
         return u, clipped
