@@ -158,13 +158,9 @@ def _scaled_accelerations(model: Model, a: F64, k: NDArray[np.int64], k0: int | 
     K = model.n_steps
     if k0 is not None:  # one row of the table for every platoon
         k0 = min(k0, K)
-        s: F64 | float = model.config.horizon - model.config.dt * k0 if k0 < K else 0.0
-        c = model.free_group[k0]  # (3, n_g)
-        if model.n_groups == 1:  # one lag: one coefficient per row
-            np.multiply(c[:, 0, None, None], a, out=out)
-        else:
-            np.multiply(c[:, model.gidx][:, None, :], a, out=out)
-        return s
+        s_k, c = _free_table(model)
+        np.multiply(c[k0], a, out=out)
+        return s_k[k0]
     kk = np.minimum(k, K)
     s = np.repeat(np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk),
                   a.shape[1])
@@ -172,7 +168,45 @@ def _scaled_accelerations(model: Model, a: F64, k: NDArray[np.int64], k0: int | 
     return s
 
 
-def _predict(F: F64, s: F64 | float) -> None:
+def _free_table(model: Model) -> tuple[list[F64], list[F64]]:
+    """Per step k <= K: s = T - t_k (0 at K) as a 0-d array (numpy converts a Python
+    float operand at every call) and the coefficients c_r of :func:`_scaled_accelerations`
+    as (3, 1, 1) (one lag) or (3, 1, N+1) columns (cached)."""
+    out: tuple[list[F64], list[F64]] | None = model.cache.get("free_table")
+    if out is None:
+        K, cfg = model.n_steps, model.config
+        out = ([np.array(cfg.horizon - cfg.dt * k if k < K else 0.0) for k in range(K + 1)],
+               [c[:, :1, None] if model.n_groups == 1 else c[:, model.gidx][:, None, :]
+                for c in model.free_group])
+        model.cache["free_table"] = out
+    return out
+
+
+class _Views(NamedTuple):
+    """Views of observation fields F (12, B (N+1)) that a step writes (:func:`_views`)."""
+
+    F: F64
+    last: F64  # F[:6, -1]: the very last scratch slot of rows 0-5
+    d_x: F64  # F[0:3, :-1], F[3:6, :-1]: the differences' outputs
+    d_c: F64
+    gaps: F64  # F[0] as (B, N), scratch slots dropped
+    r0: F64  # rows 0, 1, 6, 7, 8
+    r1: F64
+    r6: F64
+    r7: F64
+    r8: F64
+    r70: F64  # rows 7 and 1, rows 3 and 4 (:func:`_predict`)
+    r34: F64
+    followers: F64  # (12, B, N): the followers' slots
+
+
+def _views(F: F64, B: int, n1: int) -> _Views:
+    return _Views(F, F[:6, -1], F[0:3, :-1], F[3:6, :-1], F[0].reshape(B, n1)[:, :-1],
+                  F[0], F[1], F[6], F[7], F[8], F[7:0:-6], F[3:5],
+                  F.reshape(F.shape[0], B, n1)[:, :, :-1])
+
+
+def _predict(V: _Views, s: F64 | float) -> None:
     """The free-response errors in rows 3-5 of F (R >= 8, B (N+1)), which hold the
     differences c_{i-1} a_{i-1} - c_i a_i of :func:`_scaled_accelerations` (flat, as
     :func:`_differences`), with the gap errors y_p in row 0 and y_v = d_1 in row 1:
@@ -185,10 +219,10 @@ def _predict(F: F64, s: F64 | float) -> None:
     Row 7 (time to go, written after) is the scratch row of y_p + s y_v, so that rows
     (7, 1) are added to rows (3, 4) in one call.
     """
-    t = F[7]
-    np.multiply(s, F[1], out=t)
-    np.add(F[0], t, out=t)
-    np.add(F[7:0:-6], F[3:5], out=F[3:5])  # (y_p + s y_v, y_v) + the differences
+    t = V.r7
+    np.multiply(s, V.r1, out=t)
+    np.add(V.r0, t, out=t)
+    np.add(V.r70, V.r34, out=V.r34)  # (y_p + s y_v, y_v) + the differences
 
 
 def _followers(F: F64, B: int, n1: int, dtype: Any = np.float64) -> Any:
@@ -210,10 +244,10 @@ def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
     """yhat of :func:`_predict` as (B, N, 3), C-contiguous (einsum's reduction order,
     in the terminal cost, depends on the memory layout)."""
     B, n1 = x.shape[0], x.shape[1]
-    d = np.empty((8, B * n1))  # rows 0-7 of the observation fields (:func:`_predict`)
+    d = np.empty((9, B * n1))  # rows 0-8 of the observation fields (:func:`_predict`)
     s = _state_differences(model, x, k, _uniform_step(k), d)
     np.subtract(d[0], _tiled(model, B)["spacing"], out=d[0])
-    _predict(d, s)
+    _predict(_views(d, B, n1), s)
     return _followers(d[3:6], B, n1)
 
 
@@ -343,15 +377,21 @@ def fields_buffer(model: Model, B: int) -> F64:
     return F
 
 
-def _scratch_fields(model: Model, B: int) -> F64:
-    """A :func:`fields_buffer` of B platoons (a block's) that every step of ``model`` in
-    this thread reuses (cached: no large array allocated a step), its scratch slots 0."""
+def _scratch(model: Model, B: int, fields: bool) -> tuple[_FlatCoefficients, _Views | None]:
+    """The step coefficients of a block of B platoons (:func:`_coefficients`, with their
+    scratch) and, if ``fields``, :func:`_views` of a :func:`fields_buffer` of B platoons
+    that every step of ``model`` in this thread reuses (cached: no large array allocated
+    a step), its scratch slots 0 (they stay 0: only sums of them and of the tiles' 0)."""
+    c = _coefficients(model, B)
+    if not fields:
+        return c, None
     key = ("scratch_fields", B, threading.get_ident())
-    F: F64 | None = model.cache.get(key)
-    if F is None:
-        F = model.cache[key] = fields_buffer(model, B)
+    V: _Views | None = model.cache.get(key)
+    if V is None:
+        F = fields_buffer(model, B)
         F[:9] = 0.0
-    return F
+        V = model.cache[key] = _views(F, B, model.n_followers + 1)
+    return c, V
 
 
 class _StepOut(NamedTuple):
@@ -378,38 +418,44 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     k_new = state.k + 1
     # (B,) terminated (T reached, so far), truncated (never), done: one allocation
     ends = np.zeros((3, B), dtype=bool)
-    at_end = ends[0]
+    terminated, truncated, done = ends[0], ends[1], ends[2]
+    u = np.empty((B, n1))  # the applied inputs, leader first
     if k0 is None:
-        np.greater_equal(k_new, K, out=at_end)
-        any_end = bool(np.count_nonzero(at_end))
+        np.greater_equal(k_new, K, out=terminated)
+        any_end = bool(np.count_nonzero(terminated))
+        u[:, 0] = model.leader_u[np.minimum(state.k, K - 1)]
     else:
         any_end = k0 + 1 >= K
         if any_end:
-            at_end[:] = True
+            ends[::2] = True  # terminated, and done (= terminated, set again below)
+        u[:, 0] = _leader(model)[min(k0, K - 1)]
+    u[:, 1:] = u_followers
     X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
     x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
     running, penalised = cfg.collision_avoidance == "running", cfg.collision_penalty > 0
     rows = np.empty((3 + running + penalised, B, n))  # the (B, N) float outputs
     flags = np.empty((2, B, n), dtype=bool)
-    out = _StepOut(np.empty((B, n1)), rows[0], rows[1], rows[3] if running else None,
+    out = _StepOut(u, rows[0], rows[1], rows[3] if running else None,
                    rows[-1] if penalised else None, rows[2], flags[0], flags[1])
     target = STEP_BLOCK_VEHICLES if block_vehicles is None else block_vehicles
     n_blocks = min(B, max(1, round(B * n1 / target)))
     per = -(-B // n_blocks)  # platoons a block, as equal as may be
     scratch = F is None and obs is not None  # fields in a block's scratch (step_observe)
     if per >= B:  # one block
-        _step_block(model, state, u_followers, k_new, k0, X, out,
-                    _scratch_fields(model, B) if scratch else F, obs)
+        c, V = _scratch(model, B, scratch)
+        _step_block(model, state, u_followers, k_new, k0, X, out, c,
+                    V if scratch else None if F is None else _views(F, B, n1), obs, scratch)
     else:
         for b0 in range(0, B, per):
             blk = slice(b0, b0 + per)
             b1 = min(b0 + per, B)
+            c, V = _scratch(model, b1 - b0, scratch)
             _step_block(model, SimState._make(f[blk] for f in state), u_followers[blk],
                         k_new[blk], k0, X[:, blk],
-                        _StepOut._make(None if f is None else f[blk] for f in out),
-                        _scratch_fields(model, b1 - b0) if scratch
-                        else None if F is None else F[:, b0 * n1:b1 * n1],
-                        None if obs is None else obs[blk])
+                        _StepOut._make(None if f is None else f[blk] for f in out), c,
+                        V if scratch else None if F is None
+                        else _views(F[:, b0 * n1:b1 * n1], b1 - b0, n1),
+                        None if obs is None else obs[blk], scratch)
 
     effort, reward = out.effort, out.reward
     collision_cost = state.collision_cost if out.collision_cost is None else out.collision_cost
@@ -418,11 +464,11 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     if any_end:
         # C-contiguous: einsum's reduction order (last bits) depends on the layout
         y_new = np.ascontiguousarray(game.errors(x_new, model.spacing))
-        term_err = np.where(at_end[:, None], game.terminal_error_cost(y_new, model.omega), 0.0)
+        term_err = np.where(terminated[:, None], game.terminal_error_cost(y_new, model.omega), 0.0)
         terminal = state.terminal + term_err
         if cfg.collision_avoidance == "terminal":
             ca_T = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
-            collision_cost = collision_cost + np.where(at_end[:, None], ca_T, 0.0)
+            collision_cost = collision_cost + np.where(terminated[:, None], ca_T, 0.0)
     if cfg.reward_mode == "shaped":
         if F is None:
             phi = _potential(model, x_new, k_new)
@@ -432,14 +478,14 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     else:
         phi = state.potential
         if any_end:
-            reward = reward - np.where(at_end[:, None], _terminal_cost(model, y_new), 0.0)
+            reward = reward - np.where(terminated[:, None], _terminal_cost(model, y_new), 0.0)
 
     # T is part of the game (the terminal cost is paid at T, time to go is observed):
     # reaching it terminates the episode, it never truncates it (docs/env.md, Episode End)
-    terminated, truncated, done = ends
     if cfg.terminate_on_collision:
         terminated |= out.in_collision.any(axis=1)
-    done[:] = terminated  # done = terminated | truncated: the core never truncates
+    if k0 is None or cfg.terminate_on_collision:
+        done[:] = terminated  # done = terminated | truncated: the core never truncates
     new_state = SimState(  # positional (a fraction of the keywords' time), in field order:
         x_new, k_new, out.u,  # x, k, u_prev
         effort, terminal, collision_cost, penalty,
@@ -450,125 +496,145 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
 
 
 def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[np.int64],
-                k0: int | None, X: F64, o: _StepOut, F: F64 | None,
-                obs: NDArray[np.float32] | None) -> None:
+                k0: int | None, X: F64, o: _StepOut, c: _FlatCoefficients, V: _Views | None,
+                obs: NDArray[np.float32] | None, scratch: bool) -> None:
     """The elementwise part of :func:`step` for one block of platoons: ``state``,
     ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
-    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o``, ``F``
-    (the observation fields, or None) and ``obs``
-    (their float32 observations, or None) are the block's rows of the outputs, filled
-    here. The reward is left as minus the step's cost (effort, running collision term,
-    penalty), formed negated: -(c_1 + c_2) = -c_1 - c_2 and e - (-c) = e + c bit for
-    bit; the terminal cost and the shaping potential are added on the whole batch."""
+    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o`` (its inputs
+    ``u`` already filled), the observation fields of :func:`_views` ``V`` (or None; a
+    ``scratch`` of the block, :func:`_scratch`, or the block's rows of the batch's) and
+    ``obs`` (their float32 observations, or None) are the block's rows of the outputs,
+    filled here; ``c``: the block's :func:`_coefficients`. The reward is left as minus
+    the step's cost (effort, running collision term, penalty), formed negated:
+    -(c_1 + c_2) = -c_1 - c_2 and e - (-c) = e + c bit for bit; the terminal cost and
+    the shaping potential are added on the whole batch."""
     cfg = model.config
-    dt = cfg.dt
-    K = model.n_steps
-    B, n1 = state.x.shape[0], state.x.shape[1]
     u = o.u
-    if k0 is None:
-        u[:, 0] = model.leader_u[np.minimum(state.k, K - 1)]
-    else:
-        u[:, 0] = model.leader_u[min(k0, K - 1)]
-    u[:, 1:] = u_followers
     S = X.reshape(3, -1)  # a view: each component's block of rows is contiguous
-    T = np.empty((3, B, n1))  # the block's scratch: products, then c_r a (hot in cache)
-    _propagate(model, state.x, u, S, T.reshape(3, -1))
-    x_new = X.transpose(1, 2, 0)
+    _propagate(state.x, u, S, c)
     reward = o.reward  # this block's own rows
     if cfg.effort == "absolute":  # u_i^2 of game.effort_rate, on the contiguous inputs
         np.multiply(u_followers, u_followers, out=reward)
     else:
         reward[...] = game.effort_rate(u, cfg.effort)
-    np.multiply(-dt, reward, out=reward)
+    np.multiply(c.neg_dt, reward, out=reward)
     np.subtract(state.effort, reward, out=o.effort)
     if o.collision_cost is not None:  # running collision avoidance (elementwise)
+        dt = cfg.dt
         y_old = game.errors(state.x, model.spacing)
-        y_new = game.errors(x_new, model.spacing)
+        y_new = game.errors(X.transpose(1, 2, 0), model.spacing)
         c_old = game.collision_term(y_old, model.spacing, model.safe, model.mu, cfg.epsilon)
         c_new = game.collision_term(y_new, model.spacing, model.safe, model.mu, cfg.epsilon)
         run = 0.5 * dt * (c_old + c_new)
         np.subtract(reward, run, out=reward)
         np.add(state.collision_cost, run, out=o.collision_cost)
 
-    if F is not None:  # the observation fields of the new state, whose row 0 holds the gaps
+    g = c.g  # gaps p_{i-1} - p_i (B, N), contiguous
+    if V is not None:  # the observation fields of the new state, whose row 0 holds the gaps
         k1 = None if k0 is None else k0 + 1
-        s = _scaled_accelerations(model, X[2], k_new, k1, T)
-        _component_differences(S, F[0:3])
-        _component_differences(T.reshape(3, -1), F[3:6])
-        g = F[0].reshape(B, n1)[:, :-1].copy()  # gaps p_{i-1} - p_i (B, N)
+        s = _scaled_accelerations(model, X[2], k_new, k1, c.T3)
+        if not scratch:  # (a scratch's stay 0)
+            V.last[...] = 0.0
+        np.subtract(S[:, :-1], S[:, 1:], out=V.d_x)  # :func:`_differences`
+        np.subtract(c.T_head, c.T_tail, out=V.d_c)
+        np.copyto(g, V.gaps)
     else:
         positions = X[0]  # (B, N+1), contiguous rows
-        g = np.subtract(positions[:, :-1], positions[:, 1:])  # gaps p_{i-1} - p_i (B, N)
-    in_coll = np.less(g, _tiled(model, B)["safe_followers"], out=o.in_collision)  # g < r_i
+        np.subtract(positions[:, :-1], positions[:, 1:], out=g)
+    in_coll = np.less(g, c.safe_followers, out=o.in_collision)  # g < r_i
     np.minimum(state.min_gap, g, out=o.min_gap)
     if o.penalty is not None:
         pen = cfg.collision_penalty * (in_coll & ~state.in_collision)
         np.subtract(reward, pen, out=reward)
         np.add(state.penalty, pen, out=o.penalty)
     np.logical_or(state.collided, in_coll, out=o.collided)
-    if F is not None:
-        _fields(model, F, s, k_new, k1, u)
+    if V is not None:
+        _fields(model, V, s, k_new, k1, u)
         if obs is not None:
-            _followers_into(F, obs)
+            obs.transpose(2, 0, 1)[...] = V.followers  # :func:`_followers_into`
 
 
 class _FlatCoefficients(NamedTuple):
-    """:class:`StepCoefficients` arranged for :func:`_propagate`: floats (as (r, 1)
-    columns) when every vehicle has the same lag, else tiled over the flat axis."""
+    """:class:`StepCoefficients` arranged for :func:`_propagate` on a block of B
+    platoons: 0-d arrays (as (r, 1) columns) when every vehicle has the same lag, else
+    tiled over the flat axis; with the block's scratch (per thread) and views of it."""
 
-    dt: float
-    aa: F64 | float  # () or (B (N+1),)
+    dt: F64  # ()
+    neg_dt: F64  # () -dt
+    aa: F64  # () or (B (N+1),)
     a_rows: F64  # (2, 1) or (2, B (N+1)): pa, va
     u_rows: F64  # (3, 1) or (3, B (N+1)): pu, vu, au
+    T: F64  # (3, B (N+1)) scratch: products, then the scaled accelerations
+    T01: F64  # T[:2]
+    T3: F64  # T as (3, B, N+1)
+    T_head: F64  # T[:, :-1], T[:, 1:]
+    T_tail: F64
+    g: F64  # (B, N) scratch: the gaps
+    safe_followers: F64  # (B, N) :func:`_tiled`
 
 
-def _propagate(model: Model, x: F64, u: F64, O: F64, T: F64) -> None:
+def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
     """:func:`platoon_env.dynamics.propagate` on the flat (B (N+1),) vehicle axis, the
     same arithmetic in the same order::
 
         p' = ((p + dt v) + pa a) + pu u,   v' = (v + va a) + vu u,   a' = aa a + au u
 
     (the a and u terms of the three rows in one call each, their products in the
-    scratch T (3, B (N+1))), written into ``O`` (3, B (N+1)): the position, velocity
-    and acceleration rows behind the states :func:`step` returns (a transposed (B, N+1, 3)
-    view of contiguous (3, B, N+1) rows, :func:`_components`): the next step, the
-    differences and the prediction read them without strides. Values, shapes and
-    indexing are those of any (B, N+1, 3) array; a copy is C-contiguous again.
+    scratch of ``c``, :func:`_coefficients`), written into ``O`` (3, B (N+1)): the
+    position, velocity and acceleration rows behind the states :func:`step` returns (a
+    transposed (B, N+1, 3) view of contiguous (3, B, N+1) rows, :func:`_components`):
+    the next step, the differences and the prediction read them without strides.
+    Values, shapes and indexing are those of any (B, N+1, 3) array; a copy is
+    C-contiguous again.
     """
-    B, n1 = x.shape[0], x.shape[1]
-    M = B * n1
-    c = _coefficients(model, B)
     S = _components(x)
     if S is None:
+        M = x.shape[0] * x.shape[1]
         p, v, a = (x[:, :, j].reshape(M) for j in range(3))
     else:
-        p, v, a = S
-    np.multiply(c.dt, v, out=O[0])
-    np.add(p, O[0], out=O[0])  # p + dt v
+        p, v, a = S[0], S[1], S[2]
+    O0, T = O[0], c.T
+    np.multiply(c.dt, v, out=O0)
+    np.add(p, O0, out=O0)  # p + dt v
     O[1] = v
     np.multiply(c.aa, a, out=O[2])  # aa a
-    np.add(O[:2], np.multiply(c.a_rows, a, out=T[:2]), out=O[:2])  # + pa a, + va a
-    np.add(O, np.multiply(c.u_rows, u.reshape(M), out=T), out=O)  # + pu u, + vu u, + au u
+    O01 = O[:2]
+    np.add(O01, np.multiply(c.a_rows, a, out=c.T01), out=O01)  # + pa a, + va a
+    np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O)  # + pu u, + vu u, + au u
 
 
 def _coefficients(model: Model, B: int) -> _FlatCoefficients:
-    """The step coefficients of :func:`_propagate` for a batch of B (cached)."""
-    key = ("flat_coeffs", B)
+    """The step coefficients of :func:`_propagate` for a block of B, with its scratch
+    (cached per thread)."""
+    key = ("flat_coeffs", B, threading.get_ident())
     c: _FlatCoefficients | None = model.cache.get(key)
     if c is None:
-        co = model.coeffs
+        co, n1 = model.coeffs, model.n_followers + 1
+        T = np.zeros((3, B * n1))
+        scratch = (T, T[:2], T.reshape(3, B, n1), T[:, :-1], T[:, 1:],
+                   np.zeros((B, n1 - 1)), _tiled(model, B)["safe_followers"])
+        neg_dt = np.array(-model.config.dt)
         if all(bool(np.all(a == a[0])) for a in co[1:]):  # one lag: its floats
-            c = _FlatCoefficients(co.dt, float(co.aa[0]),
+            c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=float),
                                   np.array([[co.pa[0]], [co.va[0]]], dtype=float),
-                                  np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float))
+                                  np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float),
+                                  *scratch)
         else:
             def tile(*rows: F64) -> F64:
                 return np.stack([np.tile(r, B) for r in rows])
 
-            c = _FlatCoefficients(co.dt, np.tile(co.aa, B), tile(co.pa, co.va),
-                                  tile(co.pu, co.vu, co.au))
+            c = _FlatCoefficients(np.array(co.dt), neg_dt, np.tile(co.aa, B),
+                                  tile(co.pa, co.va), tile(co.pu, co.vu, co.au), *scratch)
         model.cache[key] = c
     return c
+
+
+def _leader(model: Model) -> list[float]:
+    """The leader's inputs u_0 (K,) as Python floats (cached)."""
+    out: list[float] | None = model.cache.get("leader_floats")
+    if out is None:
+        out = model.cache["leader_floats"] = model.leader_u.tolist()
+    return out
 
 
 def _tiled(model: Model, B: int) -> dict[str, F64]:
@@ -606,22 +672,22 @@ def _state_differences(model: Model, x: F64, k: NDArray[np.int64], k0: int | Non
     return s
 
 
-def _fields(model: Model, F: F64, s: F64 | float, k: NDArray[np.int64], k0: int | None,
+def _fields(model: Model, V: _Views, s: F64 | float, k: NDArray[np.int64], k0: int | None,
             u_prev: F64) -> None:
     """Fill the observation fields F (12, B (N+1)) of states at the steps k (``k0``:
     :func:`_uniform_step` of k), whose inputs on the previous step were u_prev (B, N+1),
     from rows 0-5 as :func:`_state_differences` fills them (``s``: its s) and rows 9-11,
-    the constants (:func:`fields_buffer`)."""
+    the constants (:func:`fields_buffer`); ``V``: :func:`_views` of F."""
     B, n1 = u_prev.shape
     tiles = _tiled(model, B)
-    np.subtract(F[0], tiles["safe"], out=F[6])  # safety margin p_{i-1} - p_i - r_i
-    np.subtract(F[0], tiles["spacing"], out=F[0])  # gap error
-    _predict(F, s)
+    np.subtract(V.r0, tiles["safe"], out=V.r6)  # safety margin p_{i-1} - p_i - r_i
+    np.subtract(V.r0, tiles["spacing"], out=V.r0)  # gap error
+    _predict(V, s)
     if k0 is not None:
-        F[7] = 1.0 - k0 / model.n_steps
+        V.r7.fill(1.0 - k0 / model.n_steps)
     else:
-        F[7].reshape(B, n1)[...] = (1.0 - k / model.n_steps)[:, None]
-    F[8] = u_prev.reshape(-1)
+        V.r7.reshape(B, n1)[...] = (1.0 - k / model.n_steps)[:, None]
+    np.copyto(V.r8, u_prev.reshape(-1))
 
 
 def observation(model: Model, state: SimState, F: F64,
@@ -654,7 +720,7 @@ def observe(
     F = fields_buffer(model, x.shape[0])
     k0 = _uniform_step(state.k)
     s = _state_differences(model, x, state.k, k0, F)
-    _fields(model, F, s, state.k, k0, state.u_prev)
+    _fields(model, _views(F, x.shape[0], x.shape[1]), s, state.k, k0, state.u_prev)
     return observation(model, state, F, info)
 
 
