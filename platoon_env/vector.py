@@ -206,10 +206,11 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     def _infos(self, mask: Bools | None) -> dict[str, Any]:
         """Dict of (B, N) arrays, each with its (B,) mask; every array read-only (a
         caller's edit raises instead of reaching the state). The columns are the
-        state's own arrays, which the core never writes to once built (a step makes new
-        ones, a partial reset copies on write: batch._put_rows), so they stay the values
-        of this step; no copy is made. The masks of a step are one cached all-True
-        array; those of a reset one read-only copy of its mask."""
+        state's own arrays, marked read-only here: the core never writes to an array
+        once it is part of a state (a step makes new ones, a partial reset copies on
+        write: batch._put_rows), so they keep the values of this step; no copy is made.
+        The masks of a step are one cached all-True array; those of a reset one
+        read-only copy of its mask."""
         s = self.batch.state
         assert s is not None
         values = [sim.pi(s), s.effort, s.terminal, s.collision_cost,  # in the order
@@ -227,9 +228,8 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
             rows.flags.writeable = False
         infos: dict[str, Any] = {}
         for (key, mask_key), value in zip(keys, values, strict=True):
-            view = value.view()
-            view.flags.writeable = False
-            infos[key] = view
+            value.flags.writeable = False
+            infos[key] = value
             infos[mask_key] = rows
         return infos
 
