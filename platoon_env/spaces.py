@@ -228,6 +228,9 @@ class ActionMap:
             raise ValueError(f"bound and scale must be > 0, got {bound!r}, {scale!r}")
         self.bound = float(bound)
         self.scale = float(scale)
+        #: the bound is a float32 number: float32 actions are clipped in float32 (the
+        #: same values as clipping their exact float64 casts)
+        self._bound32 = float(np.float32(self.bound)) == self.bound
         self.agents = tuple(agents)
         self._index = {a: i for i, a in enumerate(self.agents)}
 
@@ -338,6 +341,12 @@ class ActionMap:
                 raise ValueError(_not_finite(f"{self._name(int(i))}", a[b, i], where))
             a = np.where(finite, a, 0.0)
         bound = self.bound
+        if a.dtype == np.float32 and self._bound32:  # clip selects a or a bound, all
+            c = np.clip(a, -bound, bound)  # float32 numbers: exact in float32, then cast
+            clipped = c != a
+            if self.scale != 1.0:
+                return np.multiply(c, self.scale, dtype=np.float64), clipped
+            return c.astype(np.float64), clipped
         u = np.clip(a, -bound, bound, dtype=np.float64)  # float32 a: exactly cast first
         clipped = u != a  # (against a cast exactly to float64)
         if self.scale != 1.0:  # (a product with 1.0 is the identity, bit for bit)

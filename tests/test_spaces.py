@@ -111,6 +111,36 @@ def test_action_map_clips_scales_and_flags() -> None:
     np.testing.assert_array_equal(m.actions(u), np.clip(a, -1, 1))
 
 
+
+@pytest.mark.parametrize("bound, scale", [(1.0, 4.0), (1.0, 0.3), (2.5, 1.0), (0.1, 1.0),
+                                          (1.0, 1.0), (1e-3, 1.0)])
+def test_action_map_float32_actions_give_their_float64_casts_inputs(
+    bound: float, scale: float
+) -> None:
+    """Float32 actions (clipped in float32 when the bound is a float32 number, 0.1 and
+    1e-3 are not) give, bit for bit, the inputs and flags of their exact float64 casts,
+    against the formula u = scale * min(max(a, -bound), bound) in float64; the values
+    straddle the bounds by one float32 ulp, and a row to skip may hold NaN."""
+    m = ActionMap(bound, scale)
+    b32 = np.float32(bound)
+    near = [b32, np.nextafter(b32, np.float32(0)), np.nextafter(b32, np.float32(np.inf))]
+    rng = np.random.default_rng(0)
+    a = np.concatenate([np.array(near + [-x for x in near] + [0.0, -0.0, 3e38, -3e38],
+                                 dtype=np.float32),
+                        rng.uniform(-2 * bound, 2 * bound, 39).astype(np.float32)])
+    a = a.reshape(7, 7)
+    a64 = a.astype(np.float64)
+    ref = np.minimum(np.maximum(a64, -bound), bound) * scale
+    for got, flags in (m.inputs(a), m.inputs(a64)):
+        assert got.dtype == np.float64 and got.tobytes() == ref.tobytes()
+        np.testing.assert_array_equal(flags, np.abs(a64) > bound)
+    a[3, 1] = np.nan
+    skip = np.arange(7) == 3
+    u32, c32 = m.inputs(a, skip)
+    u64, c64 = m.inputs(a.astype(np.float64), skip)
+    assert u32.tobytes() == u64.tobytes() and np.array_equal(c32, c64)
+    assert np.all(u32[3] == np.where(np.isnan(a[3]), 0.0, ref[3]))
+
 def test_action_map_non_finite() -> None:
     m = ActionMap.of(paper_random())  # normalised, 4 followers
     a = np.zeros((3, 4))
