@@ -176,8 +176,8 @@ def _free_table(model: Model) -> tuple[list[F64], list[F64]]:
     if out is None:
         K, cfg = model.n_steps, model.config
         out = ([np.array(cfg.horizon - cfg.dt * k if k < K else 0.0) for k in range(K + 1)],
-               [c[:, :1, None] if model.n_groups == 1 else c[:, model.gidx][:, None, :]
-                for c in model.free_group])
+               [c[:, :1, None] if model.n_groups == 1
+                else c[:, model.gidx][:, None, :] for c in model.free_group])
         model.cache["free_table"] = out
     return out
 
@@ -195,15 +195,18 @@ class _Views(NamedTuple):
     r6: F64
     r7: F64
     r8: F64
-    r70: F64  # rows 7 and 1, rows 3 and 4 (:func:`_predict`)
-    r34: F64
+    r3: F64  # rows 3, 4
+    r4: F64
     followers: F64  # (12, B, N): the followers' slots
+    flat: tuple[F64, F64] | None  # rows 0-2, 3-5 as one flat row less its last (F contiguous)
 
 
 def _views(F: F64, B: int, n1: int) -> _Views:
+    flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contiguous
+            else None)
     return _Views(F, F[:6, -1], F[0:3, :-1], F[3:6, :-1], F[0].reshape(B, n1)[:, :-1],
-                  F[0], F[1], F[6], F[7], F[8], F[7:0:-6], F[3:5],
-                  F.reshape(F.shape[0], B, n1)[:, :, :-1])
+                  F[0], F[1], F[6], F[7], F[8], F[3], F[4],
+                  F.reshape(F.shape[0], B, n1)[:, :, :-1], flat)
 
 
 def _predict(V: _Views, s: F64 | float) -> None:
@@ -216,13 +219,13 @@ def _predict(V: _Views, s: F64 | float) -> None:
         yhat_p = (y_p + s y_v) + (c0_{i-1} a_{i-1} - c0_i a_i)
         yhat_v = y_v + (c1_{i-1} a_{i-1} - c1_i a_i),   yhat_a = c2_{i-1} a_{i-1} - c2_i a_i
 
-    Row 7 (time to go, written after) is the scratch row of y_p + s y_v, so that rows
-    (7, 1) are added to rows (3, 4) in one call.
+    Row 7 (time to go, written after) is the scratch row of y_p + s y_v.
     """
     t = V.r7
     np.multiply(s, V.r1, out=t)
     np.add(V.r0, t, out=t)
-    np.add(V.r70, V.r34, out=V.r34)  # (y_p + s y_v, y_v) + the differences
+    np.add(t, V.r3, out=V.r3)  # (y_p + s y_v) + the differences
+    np.add(V.r1, V.r4, out=V.r4)  # y_v + the differences
 
 
 def _followers(F: F64, B: int, n1: int, dtype: Any = np.float64) -> Any:
@@ -444,7 +447,8 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
     if per >= B:  # one block
         c, V = _scratch(model, B, scratch)
         _step_block(model, state, u_followers, k_new, k0, X, out, c,
-                    V if scratch else None if F is None else _views(F, B, n1), obs, scratch)
+                    V if scratch else None if F is None else _views(F, B, n1), obs, scratch,
+                    True)
     else:
         for b0 in range(0, B, per):
             blk = slice(b0, b0 + per)
@@ -455,7 +459,7 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
                         _StepOut._make(None if f is None else f[blk] for f in out), c,
                         V if scratch else None if F is None
                         else _views(F[:, b0 * n1:b1 * n1], b1 - b0, n1),
-                        None if obs is None else obs[blk], scratch)
+                        None if obs is None else obs[blk], scratch, False)
 
     effort, reward = out.effort, out.reward
     collision_cost = state.collision_cost if out.collision_cost is None else out.collision_cost
@@ -497,12 +501,13 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
 
 def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[np.int64],
                 k0: int | None, X: F64, o: _StepOut, c: _FlatCoefficients, V: _Views | None,
-                obs: NDArray[np.float32] | None, scratch: bool) -> None:
+                obs: NDArray[np.float32] | None, scratch: bool, whole: bool) -> None:
     """The elementwise part of :func:`step` for one block of platoons: ``state``,
     ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
     (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o`` (its inputs
     ``u`` already filled), the observation fields of :func:`_views` ``V`` (or None; a
-    ``scratch`` of the block, :func:`_scratch`, or the block's rows of the batch's) and
+    ``scratch`` of the block, :func:`_scratch`, or the block's rows of the batch's;
+    ``whole``: the block is the batch, ``X`` contiguous) and
     ``obs`` (their float32 observations, or None) are the block's rows of the outputs,
     filled here; ``c``: the block's :func:`_coefficients`. The reward is left as minus
     the step's cost (effort, running collision term, penalty), formed negated:
@@ -533,10 +538,19 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
     if V is not None:  # the observation fields of the new state, whose row 0 holds the gaps
         k1 = None if k0 is None else k0 + 1
         s = _scaled_accelerations(model, X[2], k_new, k1, c.T3)
-        if not scratch:  # (a scratch's stay 0)
+        # :func:`_differences`: on the flat rows where contiguous (trivially iterated;
+        # the last slot of a row then holds a difference across rows: scratch)
+        if V.flat is not None and whole:
+            Sf = X.reshape(-1)
+            np.subtract(Sf[:-1], Sf[1:], out=V.flat[0])
+        else:
+            np.subtract(S[:, :-1], S[:, 1:], out=V.d_x)
+        if V.flat is not None:
+            np.subtract(*c.T_flat, out=V.flat[1])
+        else:
+            np.subtract(c.T[:, :-1], c.T[:, 1:], out=V.d_c)
+        if not scratch:  # (a scratch's are never read)
             V.last[...] = 0.0
-        np.subtract(S[:, :-1], S[:, 1:], out=V.d_x)  # :func:`_differences`
-        np.subtract(c.T_head, c.T_tail, out=V.d_c)
         np.copyto(g, V.gaps)
     else:
         positions = X[0]  # (B, N+1), contiguous rows
@@ -567,8 +581,7 @@ class _FlatCoefficients(NamedTuple):
     T: F64  # (3, B (N+1)) scratch: products, then the scaled accelerations
     T01: F64  # T[:2]
     T3: F64  # T as (3, B, N+1)
-    T_head: F64  # T[:, :-1], T[:, 1:]
-    T_tail: F64
+    T_flat: tuple[F64, F64]  # T flat less its last, less its first (the differences)
     g: F64  # (B, N) scratch: the gaps
     safe_followers: F64  # (B, N) :func:`_tiled`
 
@@ -611,7 +624,8 @@ def _coefficients(model: Model, B: int) -> _FlatCoefficients:
     if c is None:
         co, n1 = model.coeffs, model.n_followers + 1
         T = np.zeros((3, B * n1))
-        scratch = (T, T[:2], T.reshape(3, B, n1), T[:, :-1], T[:, 1:],
+        scratch = (T, T[:2], T.reshape(3, B, n1),
+                   (T.reshape(-1)[:-1], T.reshape(-1)[1:]),
                    np.zeros((B, n1 - 1)), _tiled(model, B)["safe_followers"])
         neg_dt = np.array(-model.config.dt)
         if all(bool(np.all(a == a[0])) for a in co[1:]):  # one lag: its floats
