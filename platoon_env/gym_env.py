@@ -28,11 +28,12 @@ INFO_KEYS = ("pi", "effort", "terminal", "collision_cost", "min_gap", "collided"
 
 def joint_reward(r: NDArray[np.float64]) -> NDArray[np.float64]:
     """The reward of a centralised agent, sum_i r_i, from the followers' rewards
-    r (..., N) in vehicle order: numpy's ``np.add.reduce`` over the last axis, that is
-    r_1 + (pairwise sum of r_2..r_N) (in vehicle order up to N = 8). A batch (B, N) gives, row
-    by row, the bits of one platoon's (N,) (tests/test_vector.py), so that
-    :class:`platoon_env.vector.PlatoonVectorEnv` and this env agree bit for bit; a
-    contiguous reduction costs a fraction of a sum in strict vehicle order at large B N.
+    r (..., N) in vehicle order: numpy's ``np.add.reduce`` over the last axis (its
+    pairwise summation; the association of short rows varies between numpy versions).
+    A batch (B, N) gives, row by row, the bits of one platoon's (N,)
+    (tests/test_vector.py), so that :class:`platoon_env.vector.PlatoonVectorEnv` and
+    this env agree bit for bit; a contiguous reduction costs a fraction of a sum in
+    strict vehicle order at large B N.
     """
     return np.add.reduce(r, axis=-1)
 

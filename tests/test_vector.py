@@ -557,8 +557,7 @@ def test_sb3_bad_set_options_leaves_later_resets_working() -> None:
 def test_joint_reward_rows_equal_one_platoon(n: int) -> None:
     """The platoon reward of a batch (B, N) is, row by row, the bits of one platoon's
     (N,) (CentralizedPlatoonEnv's), whatever the batch, with a (B, N) view of a larger
-    array too; it is r_1 + ... + r_N within round-off (math.fsum, the exact sum), and in
-    vehicle order, ((r_1 + r_2) + r_3) + ..., up to N = 8."""
+    array too; it is r_1 + ... + r_N within round-off (math.fsum, the exact sum)."""
     import math
 
     from platoon_env.gym_env import joint_reward
@@ -573,8 +572,6 @@ def test_joint_reward_rows_equal_one_platoon(n: int) -> None:
     exact = np.array([math.fsum(row) for row in r.tolist()])
     scale = np.abs(r).sum(axis=1)
     assert np.all(np.abs(rows - exact) <= 1e-15 * n * scale)
-    if n <= 8:
-        assert rows.tobytes() == np.array([sum(row) for row in r.tolist()]).tobytes()
 
 
 def test_vector_env_observations_are_fresh_contiguous_arrays() -> None:
