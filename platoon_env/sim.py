@@ -125,20 +125,12 @@ def _differences(x: F64, d: F64) -> None:
     """Fill d (3, B (N+1)) with x_j - x_{j+1} per component on the flat vehicle axis
     (slot N of each platoon is scratch; the very last one is set to 0)."""
     S = _components(x)
+    d[:, -1] = 0.0
     if S is not None:
-        _component_differences(S, d)
+        np.subtract(S[:, :-1], S[:, 1:], out=d[:, :-1])
     else:
-        d[:, -1] = 0.0
         xf = x.reshape(-1, 3)
         np.subtract(xf[:-1].T, xf[1:].T, out=d[:, :-1])
-
-
-def _component_differences(S: F64, d: F64) -> None:
-    """:func:`_differences` from rows S (R, B (N+1)) on the flat vehicle axis (the
-    components of the states, and in the step the scaled accelerations of
-    :func:`_scaled_accelerations` beside them: one call for all R rows)."""
-    d[:, -1] = 0.0
-    np.subtract(S[:, :-1], S[:, 1:], out=d[:, :-1])
 
 
 def _uniform_step(k: NDArray[np.int64]) -> int | None:
@@ -153,7 +145,7 @@ def _scaled_accelerations(model: Model, a: F64, k: NDArray[np.int64], k0: int | 
     """Fill out (3, B, N+1) with c_r a per vehicle (r = 0, 1, 2), the acceleration terms
     of the free response e^{sA} x (``dynamics.expA``: e^{sA} = [[1, s, c0], [0, 1, c1],
     [0, 0, c2]] per vehicle) from the accelerations ``a`` (B, N+1) at the steps ``k``,
-    s = T - t_k; returns s (a float, or per flat vehicle (B (N+1),)). ``k0``: the step of
+    s = T - t_k; returns s (0-d, or per flat vehicle (B (N+1),)). ``k0``: the step of
     every platoon (:func:`_uniform_step`), or None."""
     K = model.n_steps
     if k0 is not None:  # one row of the table for every platoon
@@ -185,18 +177,11 @@ def _free_table(model: Model) -> tuple[list[F64], list[F64]]:
 class _Views(NamedTuple):
     """Views of observation fields F (12, B (N+1)) that a step writes (:func:`_views`)."""
 
-    F: F64
     last: F64  # F[:6, -1]: the very last scratch slot of rows 0-5
     d_x: F64  # F[0:3, :-1], F[3:6, :-1]: the differences' outputs
     d_c: F64
     gaps: F64  # F[0] as (B, N), scratch slots dropped
-    r0: F64  # rows 0, 1, 6, 7, 8
-    r1: F64
-    r6: F64
-    r7: F64
-    r8: F64
-    r3: F64  # rows 3, 4
-    r4: F64
+    r: tuple[F64, ...]  # the rows F[0], ..., F[8]
     followers: F64  # (12, B, N): the followers' slots
     flat: tuple[F64, F64] | None  # rows 0-2, 3-5 as one flat row less its last (F contiguous)
 
@@ -204,8 +189,8 @@ class _Views(NamedTuple):
 def _views(F: F64, B: int, n1: int) -> _Views:
     flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contiguous
             else None)
-    return _Views(F, F[:6, -1], F[0:3, :-1], F[3:6, :-1], F[0].reshape(B, n1)[:, :-1],
-                  F[0], F[1], F[6], F[7], F[8], F[3], F[4],
+    return _Views(F[:6, -1], F[0:3, :-1], F[3:6, :-1], F[0].reshape(B, n1)[:, :-1],
+                  tuple(F[:9]),
                   F.reshape(F.shape[0], B, n1)[:, :, :-1], flat)
 
 
@@ -221,26 +206,19 @@ def _predict(V: _Views, s: F64 | float) -> None:
 
     Row 7 (time to go, written after) is the scratch row of y_p + s y_v.
     """
-    t = V.r7
-    np.multiply(s, V.r1, out=t)
-    np.add(V.r0, t, out=t)
-    np.add(t, V.r3, out=V.r3)  # (y_p + s y_v) + the differences
-    np.add(V.r1, V.r4, out=V.r4)  # y_v + the differences
+    r = V.r
+    np.multiply(s, r[1], out=r[7])
+    np.add(r[0], r[7], out=r[7])
+    np.add(r[7], r[3], out=r[3])  # (y_p + s y_v) + the differences
+    np.add(r[1], r[4], out=r[4])  # y_v + the differences
 
 
 def _followers(F: F64, B: int, n1: int, dtype: Any = np.float64) -> Any:
-    """(B, N, D) C-contiguous from flat fields F (D, B (N+1)), scratch slots dropped
-    (:func:`_followers_into` a new array of ``dtype``)."""
+    """(B, N, D) C-contiguous of ``dtype`` from flat fields F (D, B (N+1)), scratch slots
+    dropped: one transposing pass (with the cast)."""
     out = np.empty((B, n1 - 1, F.shape[0]), dtype=dtype)
-    _followers_into(F, out)
+    out.transpose(2, 0, 1)[...] = F.reshape(F.shape[0], B, n1)[:, :, :-1]
     return out
-
-
-def _followers_into(F: F64, out: NDArray[Any]) -> None:
-    """Fill ``out`` (B, N, D) from flat fields F (D, B (N+1)), scratch slots dropped: one
-    transposing pass (with the cast to ``out``'s dtype)."""
-    B, n, D = out.shape
-    out.transpose(2, 0, 1)[...] = F.reshape(D, B, n + 1)[:, :, :-1]
 
 
 def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
@@ -361,7 +339,7 @@ def step_observe(
     of the fields without an information state; the same bits). Then, unless the reward
     is shaped (its potential is computed from the fields of the whole batch), nothing
     reads the float64 fields after their block has cast them: each block computes them
-    in one scratch of a block (:func:`_scratch_fields`, not 96 bytes a vehicle written to
+    in one scratch of a block (:func:`_scratch`, not 96 bytes a vehicle written to
     memory), ``out`` is left untouched, and the fields returned are None.
     """
     x = state.x
@@ -384,17 +362,13 @@ def _scratch(model: Model, B: int, fields: bool) -> tuple[_FlatCoefficients, _Vi
     """The step coefficients of a block of B platoons (:func:`_coefficients`, with their
     scratch) and, if ``fields``, :func:`_views` of a :func:`fields_buffer` of B platoons
     that every step of ``model`` in this thread reuses (cached: no large array allocated
-    a step), its scratch slots 0 (they stay 0: only sums of them and of the tiles' 0)."""
-    c = _coefficients(model, B)
-    if not fields:
-        return c, None
+    a step; what its scratch slots hold is never read)."""
     key = ("scratch_fields", B, threading.get_ident())
-    V: _Views | None = model.cache.get(key)
-    if V is None:
+    if fields and key not in model.cache:
         F = fields_buffer(model, B)
         F[:9] = 0.0
-        V = model.cache[key] = _views(F, B, model.n_followers + 1)
-    return c, V
+        model.cache[key] = _views(F, B, model.n_followers + 1)
+    return _coefficients(model, B), model.cache[key] if fields else None
 
 
 class _StepOut(NamedTuple):
@@ -431,7 +405,7 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
         any_end = k0 + 1 >= K
         if any_end:
             ends[::2] = True  # terminated, and done (= terminated, set again below)
-        u[:, 0] = _leader(model)[min(k0, K - 1)]
+        u[:, 0] = _floats(model).leader_u[min(k0, K - 1)]
     u[:, 1:] = u_followers
     X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
     x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
@@ -504,15 +478,14 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
                 obs: NDArray[np.float32] | None, scratch: bool, whole: bool) -> None:
     """The elementwise part of :func:`step` for one block of platoons: ``state``,
     ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
-    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o`` (its inputs
-    ``u`` already filled), the observation fields of :func:`_views` ``V`` (or None; a
-    ``scratch`` of the block, :func:`_scratch`, or the block's rows of the batch's;
-    ``whole``: the block is the batch, ``X`` contiguous) and
-    ``obs`` (their float32 observations, or None) are the block's rows of the outputs,
-    filled here; ``c``: the block's :func:`_coefficients`. The reward is left as minus
-    the step's cost (effort, running collision term, penalty), formed negated:
-    -(c_1 + c_2) = -c_1 - c_2 and e - (-c) = e + c bit for bit; the terminal cost and
-    the shaping potential are added on the whole batch."""
+    (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o`` (``u``
+    already filled), the observation fields' :func:`_views` ``V`` (or None; a block's
+    ``scratch``, or its rows of the batch's) and ``obs`` (their float32 observations, or
+    None) are the block's rows of the outputs, filled here; ``c``: its coefficients;
+    ``whole``: the block is the batch. The reward is left as minus the step's cost
+    (effort, running collision term, penalty), formed negated: -(c_1 + c_2) = -c_1 - c_2
+    and e - (-c) = e + c bit for bit; the terminal cost and the shaping potential are
+    added on the whole batch."""
     cfg = model.config
     u = o.u
     S = X.reshape(3, -1)  # a view: each component's block of rows is contiguous
@@ -565,7 +538,7 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
     if V is not None:
         _fields(model, V, s, k_new, k1, u)
         if obs is not None:
-            obs.transpose(2, 0, 1)[...] = V.followers  # :func:`_followers_into`
+            obs.transpose(2, 0, 1)[...] = V.followers  # as :func:`_followers`
 
 
 class _FlatCoefficients(NamedTuple):
@@ -643,14 +616,6 @@ def _coefficients(model: Model, B: int) -> _FlatCoefficients:
     return c
 
 
-def _leader(model: Model) -> list[float]:
-    """The leader's inputs u_0 (K,) as Python floats (cached)."""
-    out: list[float] | None = model.cache.get("leader_floats")
-    if out is None:
-        out = model.cache["leader_floats"] = model.leader_u.tolist()
-    return out
-
-
 def _tiled(model: Model, B: int) -> dict[str, F64]:
     """Per-vehicle constants tiled over a flat (B (N+1),) axis, cached per batch size;
     the leader's slot (index N of each platoon) holds 0 (and ``safe_followers``, the
@@ -680,9 +645,10 @@ def _state_differences(model: Model, x: F64, k: NDArray[np.int64], k0: int | Non
     ``k0``: :func:`_uniform_step` of k."""
     B, n1 = x.shape[0], x.shape[1]
     _differences(x, d[0:3])
-    ca = np.empty((3, B, n1))
-    s = _scaled_accelerations(model, x[:, :, 2], k, k0, ca)
-    _component_differences(ca.reshape(3, -1), d[3:6])
+    ca = np.empty((3, B * n1))
+    s = _scaled_accelerations(model, x[:, :, 2], k, k0, ca.reshape(3, B, n1))
+    d[3:6, -1] = 0.0  # as :func:`_differences`
+    np.subtract(ca[:, :-1], ca[:, 1:], out=d[3:6, :-1])
     return s
 
 
@@ -694,14 +660,15 @@ def _fields(model: Model, V: _Views, s: F64 | float, k: NDArray[np.int64], k0: i
     the constants (:func:`fields_buffer`); ``V``: :func:`_views` of F."""
     B, n1 = u_prev.shape
     tiles = _tiled(model, B)
-    np.subtract(V.r0, tiles["safe"], out=V.r6)  # safety margin p_{i-1} - p_i - r_i
-    np.subtract(V.r0, tiles["spacing"], out=V.r0)  # gap error
+    r = V.r
+    np.subtract(r[0], tiles["safe"], out=r[6])  # safety margin p_{i-1} - p_i - r_i
+    np.subtract(r[0], tiles["spacing"], out=r[0])  # gap error
     _predict(V, s)
     if k0 is not None:
-        V.r7.fill(1.0 - k0 / model.n_steps)
+        r[7].fill(1.0 - k0 / model.n_steps)
     else:
-        V.r7.reshape(B, n1)[...] = (1.0 - k / model.n_steps)[:, None]
-    np.copyto(V.r8, u_prev.reshape(-1))
+        r[7].reshape(B, n1)[...] = (1.0 - k / model.n_steps)[:, None]
+    np.copyto(r[8], u_prev.reshape(-1))
 
 
 def observation(model: Model, state: SimState, F: F64,
