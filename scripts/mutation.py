@@ -57,13 +57,13 @@ CORE: dict[str, list[str]] = {
     "platoon_env/sim.py": ["tests/test_sim.py", "tests/test_game.py", "tests/test_env.py",
                            "tests/test_information.py"],
     "platoon_env/batch.py": ["tests/test_batch.py", "tests/test_vector.py",
-                             "tests/test_information.py"],
+                             "tests/test_rl_vec_env.py", "tests/test_information.py"],
     "platoon_env/nashconv.py": ["tests/test_nashconv.py"],
     "platoon_env/best_response.py": ["tests/test_nashconv.py"],
     "baselines/paper.py": ["tests/test_baselines_paper.py"],
     "baselines/nash.py": ["tests/test_baselines_nash.py"],
     "platoon_env/vector.py": ["tests/test_vector.py", "tests/test_information.py"],
-    "platoon_env/rl/vec_env.py": ["tests/test_vector.py", "tests/test_information.py"],
+    "platoon_env/rl/vec_env.py": ["tests/test_rl_vec_env.py", "tests/test_information.py"],
 }
 #: Selected in every session: the tests written against the survivors of earlier runs.
 KILLERS = ["tests/test_mutation_killers.py"]
