@@ -292,14 +292,18 @@ def init(model: Model, x0: F64) -> SimState:
 #: whole platoons, as equal as may be: :func:`step` and :func:`step_observe` run their
 #: ~35 passes over memory block after block, each block writing its rows of the outputs
 #: (allocated once for the batch), so that a block's temporaries and the observation
-#: fields it casts to float32 stay in the cache between passes (about 300 bytes a
-#: vehicle: 20 MB for a block, within this machine's 32 MB L3) instead of streaming from
-#: memory in every pass. Every operation in a block is elementwise per vehicle or per
-#: platoon, so the blocks change no bit (tests/test_sim.py, tests/test_vector.py); what
-#: reduces over the three components (the terminal cost's einsum) runs on the whole
-#: batch after the blocks. Measured here (the core at B = 256, N = 4096, 1 M vehicles,
-#: CPU time): 27 ns a vehicle-step in blocks of 16384, 22.5 in blocks of 65536, 27 in
-#: blocks of 262144, 33 in one block; below 65536 vehicles a step is one block.
+#: fields it casts to float32 (a scratch of one block, :func:`step_observe`) stay in the
+#: cache between passes (about 300 bytes a vehicle: 20 MB for a block, within this
+#: machine's 32 MB L3) instead of streaming from memory in every pass. Every operation in
+#: a block is elementwise per vehicle or per platoon, so the blocks change no bit
+#: (tests/test_sim.py, tests/test_vector.py); what reduces over the three components (the
+#: terminal cost's einsum) runs on the whole batch after the blocks. Measured here (the
+#: core, step_observe with the observations, of a stepped state, B = 256, zero inputs;
+#: bench.interleaved, best of 3-5 repeats of 1 s, wall time on this shared 2-core
+#: machine; ns a vehicle-step, blocks of 16384 / 32768 / 65536 / 131072 vehicles):
+#: N = 1024: 24.4-25.2 / 23.3-24.3 / 23.7-24.9 / 27.7-29.4; N = 4096: 24.6-26.3 /
+#: 23.3-25.0 / 23.5-25.0 / 26.7-29.6 (32768 and 65536 within the noise; in one block,
+#: before the fields' scratch, 33); below 98304 vehicles a step is one block.
 STEP_BLOCK_VEHICLES = 65536
 
 
@@ -553,6 +557,7 @@ class _FlatCoefficients(NamedTuple):
     u_rows: F64  # (3, 1) or (3, B (N+1)): pu, vu, au
     T: F64  # (3, B (N+1)) scratch: products, then the scaled accelerations
     T01: F64  # T[:2]
+    T_rows: tuple[F64, F64]  # T[0], T[1]
     T3: F64  # T as (3, B, N+1)
     T_flat: tuple[F64, F64]  # T flat less its last, less its first (the differences)
     g: F64  # (B, N) scratch: the gaps
@@ -565,8 +570,8 @@ def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
 
         p' = ((p + dt v) + pa a) + pu u,   v' = (v + va a) + vu u,   a' = aa a + au u
 
-    (the a and u terms of the three rows in one call each, their products in the
-    scratch of ``c``, :func:`_coefficients`), written into ``O`` (3, B (N+1)): the
+    (the a and the u terms' products of the rows in one call each, in the scratch of
+    ``c``, :func:`_coefficients`), written into ``O`` (3, B (N+1)): the
     position, velocity and acceleration rows behind the states :func:`step` returns (a
     transposed (B, N+1, 3) view of contiguous (3, B, N+1) rows, :func:`_components`):
     the next step, the differences and the prediction read them without strides.
@@ -579,13 +584,13 @@ def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
         p, v, a = (x[:, :, j].reshape(M) for j in range(3))
     else:
         p, v, a = S[0], S[1], S[2]
-    O0, T = O[0], c.T
+    O0, O1, T = O[0], O[1], c.T
     np.multiply(c.dt, v, out=O0)
     np.add(p, O0, out=O0)  # p + dt v
-    O[1] = v
     np.multiply(c.aa, a, out=O[2])  # aa a
-    O01 = O[:2]
-    np.add(O01, np.multiply(c.a_rows, a, out=c.T01), out=O01)  # + pa a, + va a
+    np.multiply(c.a_rows, a, out=c.T01)
+    np.add(O0, c.T_rows[0], out=O0)  # + pa a
+    np.add(v, c.T_rows[1], out=O1)  # v + va a
     np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O)  # + pu u, + vu u, + au u
 
 
@@ -597,7 +602,7 @@ def _coefficients(model: Model, B: int) -> _FlatCoefficients:
     if c is None:
         co, n1 = model.coeffs, model.n_followers + 1
         T = np.zeros((3, B * n1))
-        scratch = (T, T[:2], T.reshape(3, B, n1),
+        scratch = (T, T[:2], (T[0], T[1]), T.reshape(3, B, n1),
                    (T.reshape(-1)[:-1], T.reshape(-1)[1:]),
                    np.zeros((B, n1 - 1)), _tiled(model, B)["safe_followers"])
         neg_dt = np.array(-model.config.dt)
