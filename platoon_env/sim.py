@@ -331,7 +331,8 @@ def step_observe(
     block_vehicles: int | None = None, observations: NDArray[np.float32] | None = None,
 ) -> tuple[StepResult, F64 | None]:
     """:func:`step`, and the perfect-information observation fields of the new state,
-    (12, B (N+1)) float64 on the flat vehicle axis (for :func:`observation`): one pass
+    (12, B (N+1)) float64 on the flat vehicle axis (for :func:`observation`; None with
+    ``observations``, below, unless the reward is shaped): one pass
     shares the component differences between the observation and the errors, and the
     free-response prediction between the observation and the shaping potential. The
     same bits as ``step`` followed by ``observe``.

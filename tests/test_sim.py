@@ -424,3 +424,41 @@ def test_blocked_step_equals_the_unblocked_step(name: str) -> None:
         state = ref.state
     assert collided
     assert state.k.max() > cfg.n_steps  # stepped past T (the core does not stop there)
+
+
+def test_step_observe_scratch_is_per_thread() -> None:
+    """The blocks' cached scratch (coefficients, fields) is per thread: threads stepping
+    one model at once (switching every microsecond) get the bits of sequential steps."""
+    import sys
+    import threading
+
+    cfg = _config(**PARITY_CONFIGS["hetero_terminal"])
+    model = model_of(cfg)
+    B, n = 64, cfg.n_followers
+    start = sim.init(model, _x0(cfg, B))
+    inputs = [np.random.default_rng(t).uniform(-3, 3, (4, B, n)) for t in range(3)]
+
+    def run(us: np.ndarray) -> list[bytes]:
+        state, out = start, []
+        for u in us:
+            obs = np.empty((B, n, sim.OBS_DIM), dtype=np.float32)
+            res, _ = sim.step_observe(model, state, u, block_vehicles=8 * cfg.n_vehicles,
+                                      observations=obs)
+            state = res.state
+            out += [_bits(obs), _bits(res.reward), _bits(state.x)]
+        return out
+
+    ref = [run(us) for us in inputs]
+    got: list[list[bytes]] = [[] for _ in inputs]
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=lambda t=t: got[t].extend(run(inputs[t])))
+                   for t in range(len(inputs))]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert got == ref
