@@ -177,9 +177,7 @@ def _free_table(model: Model) -> tuple[list[F64], list[F64]]:
 class _Views(NamedTuple):
     """Views of observation fields F (12, B (N+1)) that a step writes (:func:`_views`)."""
 
-    last: F64  # F[:6, -1]: the very last scratch slot of rows 0-5
-    d_x: F64  # F[0:3, :-1], F[3:6, :-1]: the differences' outputs
-    d_c: F64
+    F: F64
     gaps: F64  # F[0] as (B, N), scratch slots dropped
     r: tuple[F64, ...]  # the rows F[0], ..., F[8]
     followers: F64  # (12, B, N): the followers' slots
@@ -189,8 +187,7 @@ class _Views(NamedTuple):
 def _views(F: F64, B: int, n1: int) -> _Views:
     flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contiguous
             else None)
-    return _Views(F[:6, -1], F[0:3, :-1], F[3:6, :-1], F[0].reshape(B, n1)[:, :-1],
-                  tuple(F[:9]),
+    return _Views(F, F[0].reshape(B, n1)[:, :-1], tuple(F[:9]),
                   F.reshape(F.shape[0], B, n1)[:, :, :-1], flat)
 
 
@@ -522,13 +519,13 @@ def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[
             Sf = X.reshape(-1)
             np.subtract(Sf[:-1], Sf[1:], out=V.flat[0])
         else:
-            np.subtract(S[:, :-1], S[:, 1:], out=V.d_x)
+            np.subtract(S[:, :-1], S[:, 1:], out=V.F[0:3, :-1])
         if V.flat is not None:
             np.subtract(*c.T_flat, out=V.flat[1])
         else:
-            np.subtract(c.T[:, :-1], c.T[:, 1:], out=V.d_c)
+            np.subtract(c.T[:, :-1], c.T[:, 1:], out=V.F[3:6, :-1])
         if not scratch:  # (a scratch's are never read)
-            V.last[...] = 0.0
+            V.F[:6, -1] = 0.0  # the very last slot
         np.copyto(g, V.gaps)
     else:
         positions = X[0]  # (B, N+1), contiguous rows
