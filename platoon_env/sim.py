@@ -108,8 +108,11 @@ class StepResult(NamedTuple):
 # last of each platoon) is scratch: numpy's inner loops then run over the whole batch,
 # not over the N+1 vehicles of one platoon (an inner loop of length 5 costs several
 # times a long one), and temporaries are reused (``out=``): at B = 16384 each pass over
-# memory, not its arithmetic, is the cost of an operation. Every sum is formed in the
-# order of the equations in the docstrings, so fusing passes changes no bit.
+# memory, not its arithmetic, is the cost of an operation. A step's temporaries, their
+# views and its constants (as 0-d arrays: a Python float operand costs a conversion a
+# call) are cached per model, block size and thread (:func:`_scratch`): at small N a
+# step is ~35 numpy calls' dispatch. Every sum is formed in the order of the equations
+# in the docstrings, so fusing passes changes no bit.
 
 
 def _components(x: F64) -> F64 | None:
