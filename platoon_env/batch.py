@@ -119,10 +119,12 @@ _MAX_VALID_STARTS = 4096
 def _put_rows(state: Any, rows: Rows, fresh: Any) -> Any:
     """``state`` with the platoons ``rows`` replaced by ``fresh`` (leading axis len(rows)).
     Copy-on-write: the core may carry arrays over from one state to the next, so an
-    array of an earlier state is never written to."""
+    array of an earlier state is never written to. Each copy keeps its array's memory
+    layout (``order="K"``: a core state's ``x`` stays the view of contiguous component
+    rows that the next step reads without strides)."""
     fields: list[Any] = []
     for old, new in zip(state, fresh, strict=True):
-        arr = old.copy()
+        arr = old.copy(order="K")
         arr[rows] = new
         fields.append(arr)
     return type(state)._make(fields)  # a SimState or an InfoState
@@ -269,11 +271,13 @@ class PlatoonBatch:
         keep their state, reward 0, flags False) under inputs u (B, N) [m/s^2]."""
         assert self.state is not None
         if rows is None:
-            if self._buffer is None:
-                self._buffer = sim.fields_buffer(self.model, self.num_platoons)
             # perfect information: the observations too, block by block with the step
+            # (the float64 fields are then kept only for a shaped reward's potential)
             obs = (np.empty((self.num_platoons, self.config.n_followers, sim.OBS_DIM),
                             dtype=np.float32) if self.info is None else None)
+            if obs is None or self.config.reward_mode == "shaped":
+                if self._buffer is None:
+                    self._buffer = sim.fields_buffer(self.model, self.num_platoons)
             result, fields = sim.step_observe(self.model, self.state, u, out=self._buffer,
                                               observations=obs)
             self.state = result.state

@@ -313,3 +313,26 @@ def test_observe_after_a_step_reuses_its_fields_exactly(extra: dict[str, Any]) -
                 batch.model, batch.state, batch.info).tobytes()
     for obs, copy in kept:
         np.testing.assert_array_equal(obs, copy)
+
+
+def test_partial_reset_keeps_the_core_layout_and_no_fields_buffer() -> None:
+    """A partial reset copies the state on write in its own memory layout, so the next
+    step reads the contiguous component rows the core made (sim._components is not
+    None); with perfect information and terminal rewards the batch keeps no float64
+    fields buffer (12 x 8 bytes a vehicle: 100 MB at B = 256, N = 4096)."""
+    from platoon_env import sim
+
+    cfg = scenario_config("paper_random")
+    batch = PlatoonBatch(cfg, 3)
+    batch.reset()
+    batch.step(np.zeros((3, cfg.n_followers)))
+    assert sim._components(batch.state.x) is not None
+    before = batch.state.x.copy()
+    batch.reset(np.array([1]))
+    assert sim._components(batch.state.x) is not None
+    np.testing.assert_array_equal(batch.state.x[[0, 2]], before[[0, 2]])
+    assert batch._buffer is None
+    shaped = PlatoonBatch(scenario_config("shaped_running"), 2)
+    shaped.reset()
+    shaped.step(np.zeros((2, cfg.n_followers)))
+    assert shaped._buffer is not None
