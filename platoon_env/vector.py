@@ -193,13 +193,13 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     def step(
         self, actions: Any
     ) -> tuple[F32, F64, Bools, Bools, dict[str, Any]]:
-        if self.batch.state is None:
+        state = self.batch.state
+        if state is None:
             raise RuntimeError("step() called before reset()")
         a = self.action_map.array(actions, self._action_shape)  # real entries only, exactly (B, N)
-        u, self._clipped = self.action_map.inputs(a, self.batch.ended)
+        u, clipped = self.action_map.inputs(a, state.done)  # done: the platoons to reset
         t = self.batch.autoreset_step(u, AutoresetMode.NEXT_STEP)
-        if t.reset_rows.size:
-            self._clipped = _cleared(self._clipped, t.reset_rows)
+        self._clipped = _cleared(clipped, t.reset_rows) if t.reset_rows.size else clipped
         obs = t.obs.reshape(self.num_envs, -1)
         return obs, joint_reward(t.reward), t.terminated, t.truncated, self._infos(None)
 
@@ -228,7 +228,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
             rows.flags.writeable = False
         infos: dict[str, Any] = {}
         for (key, mask_key), value in zip(keys, values, strict=True):
-            value.flags.writeable = False
+            value.setflags(write=False)
             infos[key] = value
             infos[mask_key] = rows
         return infos
