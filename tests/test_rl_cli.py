@@ -68,10 +68,17 @@ def test_train_resume_run_dir_continues_from_the_newest_checkpoint(tmp_path, cap
     assert "argument --resume" in capsys.readouterr().err.strip().splitlines()[-1]
 
 
-def test_best_response_command_prints_both_gains(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_best_response_command_prints_both_gains(tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import tempfile
+
+    scratch = tmp_path / "tempdir"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # SB3's default log folders
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
     rc = cli.main(["best-response", "--steps", "3200", "--pool", "16", "--seeds", "10000:10003",
                    "--out", str(tmp_path), "--no-progress"])
     assert rc == 0
+    assert list(scratch.glob("SB3-*")) == []  # two trainings, no empty SB3-<date> folders
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("best response")]
     assert [ln.split(" to ")[1].split()[0] for ln in lines] == ["paper_nash", "nash_discrete"]
     for ln in lines:

@@ -188,3 +188,26 @@ def test_other_algorithms_run(tmp_path) -> None:  # type: ignore[no-untyped-def]
         pol = load_policy(res.model_path)
         assert pol.meta["algo"] == algo.upper()
         assert np.isfinite(res.final_eval["J_mean"])
+
+
+def test_learning_leaves_no_sb3_folder_in_the_tempdir(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """An algorithm made without TensorBoard learns with a logger that writes nothing
+    (rl.training.quiet_logger): no empty <tempdir>/SB3-<date-time> folder per learn()
+    call, which SB3's default logger makes (shown here with a plain PPO), while the
+    values it records stay readable."""
+    import tempfile
+
+    from stable_baselines3 import PPO
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    tc = _small(total_timesteps=256, n_platoons=1,
+                hyperparams={"n_steps": 64, "batch_size": 64, "n_epochs": 1})
+    model = make_algorithm(tc, make_training_env(tc), None)
+    model.learn(128)
+    model.learn(64, reset_num_timesteps=False)
+    assert list(tmp_path.glob("SB3-*")) == []
+    assert "train/loss" in model.logger.name_to_value
+    PPO("MlpPolicy", make_training_env(tc), n_steps=64, batch_size=64, n_epochs=1,
+        device="cpu").learn(64)
+    assert len(list(tmp_path.glob("SB3-*"))) == 1

@@ -396,7 +396,7 @@ def train_best_response(
 
     from platoon_env.rl.br_vec import BestResponseVecEnv
     from platoon_env.rl.policy import ObsNormalizer
-    from platoon_env.rl.training import activation_class
+    from platoon_env.rl.training import activation_class, quiet_logger
 
     torch.set_num_threads(int(bc.torch_threads))
     cfg = bc.scenario_config()
@@ -411,8 +411,8 @@ def train_best_response(
     lr = float(hp.pop("learning_rate", 3e-4))
     pk = dict(bc.policy_kwargs)
     pk["activation_fn"] = activation_class(pk.get("activation_fn", "tanh"))
-    model = PPO("MlpPolicy", venv, learning_rate=LinearSchedule(lr, 0.0, 1.0), policy_kwargs=pk,
-                seed=bc.seed, device="cpu", verbose=0, **hp)
+    model = quiet_logger(PPO("MlpPolicy", venv, learning_rate=LinearSchedule(lr, 0.0, 1.0),
+                             policy_kwargs=pk, seed=bc.seed, device="cpu", verbose=0, **hp))
     t1 = time.perf_counter()
     model.learn(bc.total_timesteps, progress_bar=progress_bar)
     seconds = time.perf_counter() - t1

@@ -300,8 +300,21 @@ def make_training_env(tc: TrainConfig, env_wrapper: EnvWrapper | None = None) ->
                         gamma=float(tc.algo_kwargs().get("gamma", 1.0)))
 
 
+def quiet_logger(model: Any) -> Any:
+    """``model`` with a logger that writes nothing. SB3's ``learn()`` otherwise
+    configures its default logger, which with ``verbose=0`` and no TensorBoard logs
+    nothing but still creates an empty folder ``<tempdir>/SB3-<date-time>`` on every
+    call (``stable_baselines3.common.logger.configure``; ``$SB3_LOGDIR`` overrides the
+    place). The values it records stay readable (``model.logger.name_to_value``)."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def make_algorithm(tc: TrainConfig, venv: VecEnv, tensorboard_log: str | None) -> Any:
-    """A fresh SB3 algorithm (PPO, SAC or TD3) for the run, on ``venv``."""
+    """A fresh SB3 algorithm (PPO, SAC or TD3) for the run, on ``venv``; without
+    ``tensorboard_log`` its logger writes nothing (:func:`quiet_logger`)."""
     cls = algo_class(tc.algo)
     hp = tc.algo_kwargs()
     hp.pop("learning_rate")
@@ -313,12 +326,13 @@ def make_algorithm(tc: TrainConfig, venv: VecEnv, tensorboard_log: str | None) -
         from stable_baselines3.common.noise import NormalActionNoise
 
         hp["action_noise"] = NormalActionNoise(np.zeros(1), float(sigma) * np.ones(1))
-    return cls(
+    model = cls(
         "MlpPolicy", venv,
         learning_rate=lr_schedule(tc),
         policy_kwargs=pk, seed=tc.seed, tensorboard_log=tensorboard_log, verbose=0,
         device="cpu", **hp,
     )
+    return model if tensorboard_log is not None else quiet_logger(model)
 
 
 def policy_from_model(model: Any, venv: VecNormalize | None, tc: TrainConfig,
