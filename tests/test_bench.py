@@ -113,6 +113,16 @@ def test_several_sweep_batches_the_first_carries_the_target(
         assert len(values) == 7 and all(math.isfinite(v) and v > 0 for v in values)
     assert set(raw["core_blocks_ms"]) == {
         f"blocks of {sim.STEP_BLOCK_VEHICLES} vehicles", "one block"}
+    # the marginal cost note: (step(N) - step(N=1)) / (B (N - 1)) from the sweep's own
+    # step times, min and max over N = 16, 64
+    for b in (3, 2):
+        ms = {int(n): t for n, t in raw["scaling_by_batch"][str(b)]["ms_per_step"].items()}
+        marginal = [1e6 * (ms[n] - ms[1]) / (b * (n - 1)) for n in (16, 64)]
+        line = next(ln for ln in out.splitlines()
+                    if ln.startswith(f"- marginal cost at batch {b},"))
+        assert f"{min(marginal):.1f}-{max(marginal):.1f} ns a vehicle-step" in line
+        if min(marginal) > 0:  # (tiny timings: a step at N = 16 may beat N = 1's)
+            assert f"max / min {max(marginal) / min(marginal):.2f}x" in line
 
 
 def test_missing_references_are_rows_not_silence(

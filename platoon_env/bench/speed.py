@@ -122,6 +122,14 @@ def _scaling_row(batch: int, scaling_n: Sequence[int], sweep: dict[int, float],
             f"{1e6 * fixed:.0f} us, {1e9 * fixed / (batch * lo):.0f} of the "
             f"{1e9 * per_vehicle[lo]:.0f} ns per vehicle-step at N={lo}; at N={best} "
             f"{1e9 * per_vehicle[best]:.0f} ns")
+        # the per-vehicle work without the fixed cost: the step's growth per follower
+        marginal = {n: (sweep[n] - fixed) / (batch * (n - n0)) for n in covered}
+        low, high = min(marginal.values()), max(marginal.values())
+        ratio = f"max / min {high / low:.2f}x" if low > 0 else "max / min not defined"
+        notes.append(
+            f"marginal cost at batch {batch}, (step(N) - step(N={n0})) / (batch (N - {n0})) "
+            f"over N={lo}..{hi}: {1e9 * low:.1f}-{1e9 * high:.1f} ns a vehicle-step, "
+            f"{ratio} (info: the per-vehicle work alone)")
     return row, per_vehicle, notes
 
 
