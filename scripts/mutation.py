@@ -99,20 +99,21 @@ PLANTED: list[tuple[str, str, str, str, str]] = [
      "pen = [cp * (1.0 if now and not before else 0.0)", "pen = [cp * (1.0 if now else 0.0)",
      "the same in the ParallelEnv's float path (sim.one_step)"),
     ("leader_input_late", "platoon_env/sim.py",
-     "u[:, 0] = model.leader_u[min(k0, K - 1)]", "u[:, 0] = model.leader_u[min(k0 + 1, K - 1)]",
+     "u[:, 0] = _floats(model).leader_u[min(k0, K - 1)]",
+     "u[:, 0] = _floats(model).leader_u[min(k0 + 1, K - 1)]",
      "the leader applies u_0[k+1] on step k"),
     ("leader_input_late_float", "platoon_env/sim.py",
      "u = [c.leader_u[min(k, K - 1)], *u_followers]",
      "u = [c.leader_u[min(k + 1, K - 1)], *u_followers]",
      "the same in the float path"),
     ("effort_without_dt", "platoon_env/sim.py",
-     "np.multiply(-dt, reward, out=reward)", "np.multiply(-1.0, reward, out=reward)",
+     "np.multiply(c.neg_dt, reward, out=reward)", "np.multiply(-1.0, reward, out=reward)",
      "the effort integral misses its dt (a PI formula error)"),
     ("running_term_one_sided", "platoon_env/sim.py",
      "run = 0.5 * dt * (c_old + c_new)", "run = dt * c_new",
      "the running collision term uses the step's end instead of the trapezoid"),
     ("predecessor_input_own", "platoon_env/sim.py",
-     "F[8] = u_prev.reshape(-1)", "F[8] = np.roll(u_prev.reshape(-1), -1)",
+     "np.copyto(r[8], u_prev.reshape(-1))", "np.copyto(r[8], np.roll(u_prev.reshape(-1), -1))",
      "predecessor_input observes the vehicle's own input"),
     ("next_step_steps_ended", "platoon_env/batch.py",
      "result = self.step(u, np.flatnonzero(~ended))", "result = self.step(u)",
@@ -183,6 +184,12 @@ def _at(func: str, mutation: str) -> str:
     """The key (:func:`_key`) of a mutant of sim's ``func`` by its changed lines: valid at
     any commit (sim's mutants by name are e12fd1c's)."""
     return f"{_SIM}.x_{func}: {mutation}"
+
+def _on(func: str, mutation: str) -> str:
+    """The key (:func:`_key`) of a mutant of any module's function (its full name less
+    ``__mutmut_<n>``, e.g. ``platoon_env.vector.x__cleared``) by its changed lines."""
+    return f"{func}: {mutation}"
+
 
 EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a cast the next operation repeats (expA hands tau and s to lag_entries, which casts "
@@ -444,7 +451,185 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "x=r.x is the trajectory best_response integrates from x0 and u itself, bit for bit "
     "(checked: paper_example and paper_random with the running term, ZeroInput and "
     "DiscreteNash); only the work changes": _names(_NC, "nash_conv", 29, 34),
+    # -- E57 on: reasons first needed at 2560051 (sim's speed rewrite; batch, vector,
+    # rl.vec_env), their mutants by key (:func:`_key`)
+    "one entry more than any index reads: _free_table's lists for the steps 0..K+1 "
+    "(every index is min(k0, K) <= K), _views' row views F[0..9] (r[9] is never read)": (
+        _at("_free_table",
+            "- out = ([np.array(cfg.horizon - cfg.dt * k if k < K else 0.0) for k in range(K "
+            "+ 1)], / + out = ([np.array(cfg.horizon - cfg.dt * k if k < K else 0.0) for k in"
+            " range(K + 2)],"),
+        _at("_views",
+            "- return _Views(F, F[0].reshape(B, n1)[:, :-1], tuple(F[:9]), / + return _Views("
+            "F, F[0].reshape(B, n1)[:, :-1], tuple(F[:10]),"),),
+    "the cached per-thread scratch fields (_scratch) initialised to 1.0 or NaN (None) "
+    "instead of 0.0 in rows 0-8: a step writes every entry it reads before reading it; "
+    "what it never writes (scratch slots, e.g. the very last of rows 2 and 5) is dropped "
+    "from every output, and a NaN operand signals no floating-point error (checked: "
+    "step_observe with observations under np.seterr(all='raise') and warnings as errors, "
+    "paper_random and paper_example with two lags, B = 1, 3 and 64 in blocks of 7 "
+    "vehicles, four steps: the bits of step + observe)": (
+        _at('_scratch', '- F[:9] = 0.0 / + F[:9] = 1.0'),
+        _at('_scratch', '- F[:9] = 0.0 / + F[:9] = None'),),
+    "_step_block's zeroing of the very last slot of rows 0-5 (`if not scratch: V.F[:6, -1] "
+    "= 0.0`) also done on the cached scratch (`scratch` passed as None, falsy) or over one "
+    "row more (row 6, which _fields overwrites whole before any read): a scratch slot that "
+    "no output reads; `whole` passed as None where it is False: the same falsy test": (
+        _at("_step",
+            "- None if obs is None else obs[blk], scratch, False) / + None if obs is None els"
+            "e obs[blk], None, False)"),
+        _at("_step",
+            "- None if obs is None else obs[blk], scratch, False) / + None if obs is None els"
+            "e obs[blk], scratch, None)"),
+        _at("_step",
+            "- V if scratch else None if F is None else _views(F, B, n1), obs, scratch, / + V"
+            " if scratch else None if F is None else _views(F, B, n1), obs, None,"),
+        _at('_step_block', '- V.F[:6, -1] = 0.0 / + V.F[:7, -1] = 0.0'),),
+    "`flags.writeable = None` for `= False`: numpy sets the flag to the truth of the value, "
+    "False": (
+        _on(f"{_VE}__init__", "- self._all_rows.flags.writeable = False / + "
+            "self._all_rows.flags.writeable = None"),
+        _on(f"{_VE}_infos", "- rows.flags.writeable = False / + rows.flags.writeable = None"),),
+    "_cleared(clipped, rows) also where no platoon was reset: a copy of clipped, an array "
+    "ActionMap.inputs makes anew each step and that nothing else holds: the same values, "
+    "read-only either way (only the work changes)": (
+        _on(f"{_VE}step", "- self._clipped = _cleared(clipped, t.reset_rows) if "
+            "t.reset_rows.size else clipped / + self._clipped = _cleared(clipped, "
+            "t.reset_rows) if (t.reset_rows.size) or True else clipped"),),
 }
+
+#: Survivors of new or changed code at 2560051 judged under an earlier reason (E number),
+#: by key; added to that reason's entries below.
+_LATER: dict[int, tuple[str, ...]] = {
+    2: (
+        _at("_coefficients",
+            "- (T.reshape(-1)[:-1], T.reshape(-1)[1:]), / + (T.reshape(-1)[:-1], T.reshape(-2"
+            ")[1:]),"),
+        _at("_coefficients",
+            "- (T.reshape(-1)[:-1], T.reshape(-1)[1:]), / + (T.reshape(-2)[:-1], T.reshape(-1"
+            ")[1:]),"),
+        _at("_fields",
+            "- np.copyto(r[8], u_prev.reshape(-1)) / + np.copyto(r[8], u_prev.reshape(-2))"),
+        _at("_propagate",
+            "- np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O) / + np.add(O, np"
+            ".multiply(c.u_rows, u.reshape(-2), out=T), out=O)"),
+        _at('_step_block', '- Sf = X.reshape(-1) / + Sf = X.reshape(-2)'),
+        _at("_views",
+            "- flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contig"
+            "uous / + flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-2)[:-1]) if F.flags.c"
+            "_contiguous"),
+        _at("_views",
+            "- flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contig"
+            "uous / + flat = ((F[0:3].reshape(-2)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c"
+            "_contiguous"),),
+    3: (
+        _at('_free_errors', '- d = np.empty((9, B * n1)) / + d = np.empty((10, B * n1))'),
+        _at("_propagate",
+            "- np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O) / + np.add(O, np"
+            ".multiply(c.u_rows, u.reshape(-1), ), out=O)"),
+        _at("_propagate",
+            "- np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O) / + np.add(O, np"
+            ".multiply(c.u_rows, u.reshape(-1), out=None), out=O)"),
+        _at('_state_differences', '- d[3:6, -1] = 0.0 / + d[3:6, +1] = 0.0'),
+        _at('_state_differences', '- d[3:6, -1] = 0.0 / + d[3:6, -1] = 1.0'),
+        _at('_state_differences', '- d[3:6, -1] = 0.0 / + d[3:6, -1] = None'),
+        _at('_state_differences', '- d[3:6, -1] = 0.0 / + d[3:6, -2] = 0.0'),
+        _at('_state_differences', '- d[3:6, -1] = 0.0 / + d[3:7, -1] = 0.0'),
+        _at('_state_differences', '- d[3:6, -1] = 0.0 / + d[4:6, -1] = 0.0'),
+        _at("_step",
+            "- ends = np.zeros((3, B), dtype=bool) / + ends = np.zeros((4, B), dtype=bool)"),
+        _at('_step_block', '- V.F[:6, -1] = 0.0 / + V.F[:6, -1] = 1.0'),),
+    4: (
+        _at("_free_table",
+            "- [c[:, :1, None] if model.n_groups == 1 / + [c[:, :1, None] if (model.n_groups "
+            "== 1) and False"),
+        _at("_free_table",
+            '- model.cache["free_table"] = out / + model.cache["free_table"] = None'),
+        _at("_free_table",
+            '- out: tuple[list[F64], list[F64]] | None = model.cache.get("free_table") / + ou'
+            "t: tuple[list[F64], list[F64]] | None = None"),
+        _at("_free_table",
+            '- out: tuple[list[F64], list[F64]] | None = model.cache.get("free_table") / + ou'
+            "t: tuple[list[F64], list[F64]] | None = model.cache.get(None)"),
+        _at("_scratch",
+            "- if fields and key not in model.cache: / + if fields or key not in model.cache:"),
+        _at("_state_differences",
+            "- s = _scaled_accelerations(model, x[:, :, 2], k, k0, ca.reshape(3, B, n1)) / + "
+            "s = _scaled_accelerations(model, x[:, :, 2], k, None, ca.reshape(3, B, n1))"),
+        _at("_step",
+            "- None if obs is None else obs[blk], scratch, False) / + None if obs is None els"
+            "e obs[blk], scratch, True)"),
+        _at('_step', '- True) / + False)'),
+        _at('_step', '- True) / + None)'),
+        _at("_step",
+            "- _step_block(model, state, u_followers, k_new, k0, X, out, c, / + _step_block(m"
+            "odel, state, u_followers, k_new, None, X, out, c,"),
+        _at("_step_block",
+            "- _fields(model, V, s, k_new, k1, u) / + _fields(model, V, s, k_new, None, u)"),
+        _at('_step_block', '- if V.flat is not None and whole: / + if V.flat is None and whole:'),
+        _at("_step_block",
+            "- if V.flat is not None and whole: / + if V.flat is not None or whole:"),
+        _at("_step_block",
+            "- s = _scaled_accelerations(model, X[2], k_new, k1, c.T3) / + s = _scaled_accele"
+            "rations(model, X[2], k_new, None, c.T3)"),
+        _at("_views",
+            "- F.reshape(F.shape[0], B, n1)[:, :, :-1], flat) / + F.reshape(F.shape[0], B, n1"
+            ")[:, :, :-1], None)"),
+        _at("_views",
+            "- flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contig"
+            "uous / + flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if (F.flags."
+            "c_contiguous) and False"),
+        _at("_views",
+            "- flat = ((F[0:3].reshape(-1)[:-1], F[3:6].reshape(-1)[:-1]) if F.flags.c_contig"
+            "uous / - else None) / + flat = None"),
+        _at("observe",
+            "- _fields(model, _views(F, x.shape[0], x.shape[1]), s, state.k, k0, state.u_prev"
+            ") / + _fields(model, _views(F, x.shape[0], x.shape[1]), s, state.k, None, state."
+            "u_prev)"),),
+    5: (
+        _at("_coefficients",
+            "- c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=float)"
+            ", / + c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[1], dtype=fl"
+            "oat),"),
+        _at("_coefficients",
+            "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
+            ".pu[0]], [co.vu[0]], [co.au[1]]], dtype=float),"),
+        _at("_coefficients",
+            "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
+            ".pu[0]], [co.vu[1]], [co.au[0]]], dtype=float),"),
+        _at("_coefficients",
+            "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
+            ".pu[1]], [co.vu[0]], [co.au[0]]], dtype=float),"),),
+    6: (
+        _at("step_observe",
+            "- return _step(model, state, u, None, block_vehicles, observations), None / + re"
+            "turn _step(model, state, u, None, None, observations), None"),),
+    18: tuple(_on(f"{_VE}_infos", "- for (key, mask_key), value in zip(keys, values, "
+                  "strict=True): / + for (key, mask_key), value in zip(keys, values, " + tail)
+               for tail in ("strict=None):", "):", "strict=False):")),
+    21: (_on("platoon_env.vector.x__cleared", "- out[rows] = False / + out[rows] = None"),),
+    7: (
+        _at("_free_table",
+            "- [c[:, :1, None] if model.n_groups == 1 / + [c[:, :2, None] if model.n_groups ="
+            "= 1"),),
+    35: (
+        _at("_coefficients",
+            "- c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=float)"
+            ", / + c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], ),"),
+        _at("_coefficients",
+            "- c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=float)"
+            ", / + c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=No"
+            "ne),"),
+        _at("_coefficients",
+            "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
+            ".pu[0]], [co.vu[0]], [co.au[0]]], ),"),
+        _at("_coefficients",
+            "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
+            ".pu[0]], [co.vu[0]], [co.au[0]]], dtype=None),"),),
+}
+for _k, _keys in _LATER.items():
+    _reason = list(EQUIVALENT)[_k - 1]
+    EQUIVALENT[_reason] = (*EQUIVALENT[_reason], *_keys)
 
 STATUSES = ("killed", "survived", "no tests", "timeout", "suspicious", "segfault", "skipped")
 
@@ -608,53 +793,152 @@ def _carried(runs: list[dict]) -> dict[str, dict[str, str]]:
     return out
 
 
+def _md_key(module: str, short: str, mutation: str) -> str:
+    """The :func:`_key` of a survivor row of docs/mutation_survivors.md: ``module`` (dotted),
+    the mutant column (``x__step__mutmut_9``) and the mutation column as
+    :func:`_mutation` writes it (``|`` escaped by a backslash; comments dropped as _key does)."""
+    text = re.sub(r"  # .*?(?= / [-+] |$)", "", mutation.replace("\\|", "|"))
+    return f"{module}.{short.split('__mutmut_')[0]}: {text}"
+
+
+_MD_SECTION = re.compile(r"^## (\S+) \(first run at (\S+?),? ")
+_MD_ROW = re.compile(r"^\| (\S+) \| (\S+) \| `(.*)` \| (.*) \|$")
+_MD_REASON = re.compile(r"^- \*\*E(\d+)\*\* \(\d+\): (.*)$")
+
+
+def _md_sections(text: str) -> tuple[dict[str, list[str]], dict[str, str], dict[int, str]]:
+    """Of a docs/mutation_survivors.md: module -> its section's lines (header first, in
+    the file's order), module -> its row of the summary table, E number -> reason."""
+    sections: dict[str, list[str]] = {}
+    summary: dict[str, str] = {}
+    reasons: dict[int, str] = {}
+    current: list[str] | None = None
+    for line in text.splitlines():
+        head = _MD_SECTION.match(line)
+        if head:
+            current = sections.setdefault(head.group(1), [])
+        elif line.startswith("## "):
+            current = None
+        if current is not None:
+            current.append(line)
+            continue
+        reason = _MD_REASON.match(line)
+        if reason:
+            reasons[int(reason.group(1))] = reason.group(2)
+        cells = line.split(" | ")
+        if line.startswith("| ") and len(cells) == 6 and cells[1].isdigit():
+            summary[cells[0][2:]] = line
+    for lines in sections.values():  # no trailing blank lines
+        while lines and not lines[-1].strip():
+            lines.pop()
+    return sections, summary, reasons
+
+
+def _md_carried(path: Path) -> dict[str, dict[str, str]]:
+    """Module -> (:func:`_key` -> "E<k> <mutant name> <commit>") of the survivors that an
+    earlier docs/mutation_survivors.md judged equivalent (``--carry-md``); the commit is
+    its section's first run, where the name holds. Refused where the file's reasons are
+    not :data:`EQUIVALENT`'s of the same number (E numbers must stay stable), or where one
+    key has two verdicts."""
+    sections, _, reasons = _md_sections(path.read_text())
+    ours = list(EQUIVALENT)
+    for k, reason in reasons.items():
+        if k > len(ours) or ours[k - 1] != reason:
+            raise SystemExit(f"--carry-md: E{k} of {path} is not EQUIVALENT's E{k}")
+    out: dict[str, dict[str, str]] = {}
+    for module, lines in sections.items():
+        commit = _MD_SECTION.match(lines[0]).group(2)  # type: ignore[union-attr]
+        keys = out.setdefault(module, {})
+        for line in lines[1:]:
+            row = _MD_ROW.match(line)
+            eq = re.match(r"equivalent \(E(\d+)", row.group(4)) if row else None
+            if row is None or eq is None:
+                continue
+            key = _md_key(module, row.group(2), row.group(3))
+            value = f"E{eq.group(1)} {row.group(2)} {commit}"
+            if keys.get(key, value).split()[0] != value.split()[0]:
+                raise SystemExit(f"--carry-md: two verdicts for one key: {key}")
+            keys.setdefault(key, value)
+    return out
+
+
 def _verdict(name: str, run: dict,
-             carried: dict[str, dict[str, str]] | None = None) -> tuple[str, str]:
+             carried: dict[str, dict[str, str]] | None = None,
+             md: dict[str, dict[str, str]] | None = None) -> tuple[str, str]:
     """(category, text) of one mutant that a first run did not kill; equivalent ones
     are labelled E1, E2, ... in the order of :data:`EQUIVALENT`. ``carried``
-    (:func:`_carried`): for its modules, whose names in :data:`EQUIVALENT` refer to
-    another commit, a mutant is matched by :func:`_key` only (to its earlier name, or to a
-    key in :data:`EQUIVALENT`), never by its own name."""
+    (:func:`_carried`) and ``md`` (:func:`_md_carried`): for their modules, whose names in
+    :data:`EQUIVALENT` refer to another commit, a mutant is matched by :func:`_key` only
+    (to a key in :data:`EQUIVALENT`, to its earlier name, or to an earlier md's verdict
+    of that key), never by its own name."""
     if run["killed_by"].get(name):
         return "killed", f"killed by `{run['killed_by'][name]}`"
     if run["verdicts"].get(name) == "killed":
         return "killed", "killed (no single failing test found on rerun)"
     key = _key(name, run["diffs"][name]) if name in run["diffs"] else ""
-    keys = (carried or {}).get(_module_of(name))
+    module = _module_of(name)
+    keys = (carried or {}).get(module)
+    by_key = keys is not None or module in (md or {})
     before = keys.get(key, "") if keys is not None else ""
     old = before.split()[0] if before else ""
     for k, (reason, names) in enumerate(EQUIVALENT.items(), start=1):
-        if key in names or (keys is None and name in names):
+        if key in names or (not by_key and name in names):
             return reason, f"equivalent (E{k})"
         if old and old in names:
             at = before.split()[1][1:-1]
             return reason, f"equivalent (E{k}; {old.rpartition('.')[2]} at {at})"
+    earlier = (md or {}).get(module, {}).get(key)
+    if earlier:
+        code, short, commit = earlier.split()
+        return (list(EQUIVALENT)[int(code[1:]) - 1],
+                f"equivalent ({code}; carried from {short} at {commit})")
     return "none", f"**no verdict yet** ({run['verdicts'].get(name, 'not in the rerun')})"
 
 
-def survivors_markdown(runs: list[Path], carry: list[Path] | None = None) -> str:
+def survivors_markdown(runs: list[Path], carry: list[Path] | None = None,
+                       carry_md: Path | None = None, keep_md: Path | None = None) -> str:
     """docs/mutation_survivors.md from the --json files of reruns made with --killed-by:
     every mutant the first run did not kill, with its line, the mutation and its verdict
     (the test that kills it now, or why it is equivalent: :data:`EQUIVALENT`). ``carry``:
     the --json files of earlier runs of modules that changed since, at the commit whose
-    names :data:`EQUIVALENT` holds (:func:`_verdict`)."""
+    names :data:`EQUIVALENT` holds (:func:`_verdict`). ``carry_md``: an earlier
+    docs/mutation_survivors.md whose equivalent verdicts go over by :func:`_key`
+    (:func:`_md_carried`; for its modules that the runs hold, names are not matched).
+    ``keep_md``: an earlier docs/mutation_survivors.md whose sections and summary rows of
+    the modules that no run holds are kept verbatim (their E counts included), in its
+    order; the runs' modules replace theirs."""
     data = [json.loads(p.read_text()) for p in runs]
     carried = _carried([json.loads(p.read_text()) for p in carry or []])
+    mine_modules = {m.removesuffix(".py").replace("/", ".") for run in data for m in run["sources"]}
+    md = ({m: v for m, v in _md_carried(carry_md).items() if m in mine_modules}
+          if carry_md else {})
+    kept, kept_rows, _ = _md_sections(keep_md.read_text()) if keep_md else ({}, {}, {})
+    kept = {m: v for m, v in kept.items() if m not in mine_modules}
+    order = list(_md_sections(keep_md.read_text())[0]) if keep_md else []
+    args = " ".join([*(p.name for p in runs), *(f"--carry {p.name}" for p in carry or []),
+                     *([f"--carry-md {carry_md}"] if carry_md else []),
+                     *([f"--keep-md {keep_md}"] if keep_md else [])])
     out = ["# Mutation survivors", "",
            "Generated by `python scripts/mutation.py --survivors-md docs/mutation_survivors.md "
-           + " ".join(p.name for p in runs)
-           + "".join(f" --carry {p.name}" for p in carry or [])
-           + "` from the `--json` files of reruns made with `--killed-by ... "
-           "--only-not-killed` (docs/testing.md, \"Mutation testing\"). Every mutant that "
+           + args + "` from the `--json` files of runs (and reruns made with `--killed-by ... "
+           "--only-not-killed`; docs/testing.md, \"Mutation testing\"). Every mutant that "
            "the first run did not kill, with the test that kills it now or why it is an "
            "equivalent mutant (E1, E2, ...: the reasons below). Lines refer to "
            "the module at the commits named (the module did not change between them)."
            + (" The verdicts of " + ", ".join(sorted(carried)) + " are carried over from "
               "the earlier run in " + " ".join(p.name for p in carry or []) + " by function "
               "and mutated line (`--carry`; \"E3; x_f__mutmut_52 at C\": the same mutation "
-              "of the same function, named so in the run at commit C)." if carried else ""),
+              "of the same function, named so in the run at commit C)." if carried else "")
+           + (" Equivalent verdicts of " + ", ".join(sorted(md)) + " are carried over from "
+              f"the earlier {carry_md.name} by function and mutated line (`--carry-md`; "
+              "\"E3; carried from x_f__mutmut_52 at C\": the same mutation of the same "
+              "function, so named in that file's section of its first run at commit C)."
+              if md else "")
+           + (" The sections of " + ", ".join(m for m in order if m in kept) + " and their "
+              f"rows below are kept verbatim from the earlier {keep_md.name} (`--keep-md`: "
+              "modules not rerun)." if kept else ""),
            ""]
-    body: list[str] = []
+    sections: dict[str, list[str]] = {}
     counts: dict[str, dict[str, int]] = {}
     totals: dict[str, tuple[int, int]] = {}
     for run in data:
@@ -666,17 +950,30 @@ def survivors_markdown(runs: list[Path], carry: list[Path] | None = None) -> str
             mine = [v for n, v in run["verdicts"].items() if _module_of(n) == dotted]
             totals[dotted] = (len(mine), sum(v == "killed" for v in mine))
             row = counts.setdefault(dotted, {})
-            body += ["", f"## {dotted} (first run at {first}, rerun at {source})", "",
-                     "| line | mutant | mutation | verdict |", "|---|---|---|---|"]
+            body = sections[dotted] = [
+                f"## {dotted} (first run at {first}, rerun at {source})", "",
+                "| line | mutant | mutation | verdict |", "|---|---|---|---|"]
             for n in names:
-                cat, text = _verdict(n, run, carried)
+                cat, text = _verdict(n, run, carried, md)
                 row[cat] = row.get(cat, 0) + 1
                 mutation = _mutation(run["diffs"][n]).replace("|", "\\|")
                 body.append(f"| {run['lines'].get(n, '?')} | {n.rpartition('.')[2]} | "
                             f"`{mutation}` | {text} |")
+    reasons = list(EQUIVALENT)
+    for module, lines in kept.items():  # the kept sections' verdicts, counted again
+        row = counts.setdefault(module, {})
+        for line in lines:
+            cells = _MD_ROW.match(line)
+            eq = re.match(r"equivalent \(E(\d+)", cells.group(4)) if cells else None
+            if eq:
+                row[reasons[int(eq.group(1)) - 1]] = row.get(reasons[int(eq.group(1)) - 1],
+                                                              0) + 1
     out += ["| module | mutants | killed, first run | killed now | equivalent | no verdict |",
             "|---|---|---|---|---|---|"]
     for dotted, row in sorted(counts.items()):
+        if dotted in kept:
+            out.append(kept_rows[dotted])
+            continue
         total, killed = totals[dotted]
         eq = sum(v for k, v in row.items() if k in EQUIVALENT)
         out.append(f"| {dotted} | {total} | {total - sum(row.values())} | {killed} | {eq} | "
@@ -685,6 +982,10 @@ def survivors_markdown(runs: list[Path], carry: list[Path] | None = None) -> str
     for k, reason in enumerate(EQUIVALENT, start=1):
         n = sum(row.get(reason, 0) for row in counts.values())
         out.append(f"- **E{k}** ({n}): {reason}")
+    body = []
+    for module in [m for m in order if m in kept or m in sections] + \
+            [m for m in sections if m not in order]:
+        body += ["", *(kept.get(module) or sections[module])]
     return "\n".join(out + body) + "\n"
 
 
@@ -713,6 +1014,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --survivors-md: --json files of earlier runs of modules that "
                         "changed since, at the commit EQUIVALENT's names refer to; their "
                         "verdicts go over by function and mutated line")
+    p.add_argument("--carry-md", type=Path, default=None, metavar="MD",
+                   help="with --survivors-md: an earlier survivors md; its equivalent "
+                        "verdicts go over by function and mutated line (_key) to the "
+                        "runs' modules")
+    p.add_argument("--keep-md", type=Path, default=None, metavar="MD",
+                   help="with --survivors-md: an earlier survivors md; the sections and "
+                        "summary rows of modules no run holds are kept verbatim")
     p.add_argument("--planted", action="store_true",
                    help="run the hand-planted bugs (PLANTED) instead of mutmut")
     p.add_argument("mutants", nargs="*",
@@ -725,7 +1033,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.planted:
         return _planted(work.with_name(work.name + "-planted"), a.worktree)
     if a.survivors_md is not None:
-        a.survivors_md.write_text(survivors_markdown([Path(m) for m in a.mutants], a.carry))
+        a.survivors_md.write_text(survivors_markdown([Path(m) for m in a.mutants], a.carry,
+                                                     a.carry_md, a.keep_md))
         return 0
     unknown = [m for m in a.modules if m not in CORE]
     if unknown:

@@ -339,6 +339,25 @@ def test_the_float_path_of_one_platoon() -> None:
                                   with_state)
 
 
+@pytest.mark.parametrize("ca", ["terminal", "off"])
+def test_done_of_platoons_at_different_steps_without_collision_termination(ca: str) -> None:
+    """Platoons at different steps, no termination on collision: the new state's ``done``
+    is ``terminated`` (the core never truncates), True exactly where k + 1 reaches K
+    (docs/env.md, Episode End), the same as each platoon stepped alone."""
+    cfg = _cfg(collision_avoidance=ca, terminate_on_collision=False)
+    model = model_of(cfg)
+    K = cfg.n_steps
+    x = np.repeat(cfg.x0[None], 3, axis=0)
+    k = [K - 1, 0, K - 1]
+    res = sim.step(model, _at_step(sim.init(model, x), k), np.zeros((3, 3)))
+    expected = [kb + 1 >= K for kb in k]
+    assert res.terminated.tolist() == expected
+    assert res.state.done.tolist() == expected
+    for b in range(3):
+        alone = sim.step(model, _at_step(sim.init(model, x[b:b + 1]), [k[b]]), np.zeros((1, 3)))
+        assert alone.state.done.tolist() == [expected[b]]
+
+
 # ---------------------------------------------------------------- platoon_env.game
 def test_collision_offset_is_a_float64_copy() -> None:
     from platoon_env import game
@@ -523,6 +542,55 @@ def test_vector_env_render() -> None:
     for _ in range(7):
         par.step({a: np.zeros(1, np.float32) for a in par.agents})
     np.testing.assert_array_equal(frames[1], par.render())
+
+
+def test_vector_env_subset_reset_clears_only_its_platoons_clipped_flags() -> None:
+    """``clipped`` is per platoon the clipped actions of its last step: a reset of some
+    platoons clears theirs (none applied since) and keeps the others' (docs: the infos)."""
+    from platoon_env.vector import PlatoonVectorEnv
+
+    env = PlatoonVectorEnv(num_envs=3)
+    env.reset(seed=2)
+    a = np.full((3, 4), 0.5, np.float32)
+    a[:, 1] = 50.0  # far outside the action space: clipped for every platoon
+    _, _, _, _, infos = env.step(a)
+    assert infos["clipped"].tolist() == [[False, True, False, False]] * 3
+    _, infos = env.reset(seed=9, options={"reset_mask": np.array([False, True, False])})
+    assert infos["clipped"].tolist() == [[False, True, False, False], [False] * 4,
+                                         [False, True, False, False]]
+    assert infos["_clipped"].tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("mask", [None, [True, False, True]])
+def test_vector_env_reset_infos_are_read_only_masks_included(mask: list[bool] | None) -> None:
+    """Every array of the infos is read-only, the masks of a reset too (writing raises
+    ValueError), and a reset's masks are its reset mask."""
+    from platoon_env.vector import PlatoonVectorEnv
+
+    env = PlatoonVectorEnv(num_envs=3)
+    env.reset(seed=1)
+    opts = None if mask is None else {"reset_mask": np.array(mask)}
+    _, infos = env.reset(seed=4, options=opts)
+    for key, value in infos.items():
+        if key.startswith("_"):
+            assert value.tolist() == (mask or [True] * 3), key
+        with pytest.raises(ValueError, match="read-only"):
+            value[0] = value[0]
+
+
+def test_vector_module_gives_the_sb3_vec_env_on_demand() -> None:
+    """``from platoon_env.vector import PlatoonSB3VecEnv`` (and ``sb3_vec_env``) gives
+    platoon_env.rl.vec_env's (README); any other missing name is an AttributeError that
+    names it."""
+    pytest.importorskip("stable_baselines3")
+    import platoon_env.vector as vector
+    from platoon_env.rl import vec_env
+    from platoon_env.vector import PlatoonSB3VecEnv, sb3_vec_env
+
+    assert PlatoonSB3VecEnv is vec_env.PlatoonSB3VecEnv
+    assert sb3_vec_env is vec_env.sb3_vec_env
+    with pytest.raises(AttributeError, match="platoon_env.vector.*no attribute 'no_such_name'"):
+        vector.no_such_name  # noqa: B018
 
 
 # ---------------------------------------------------------------- platoon_env.rl.vec_env
