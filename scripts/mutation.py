@@ -21,6 +21,9 @@ tests that execute the mutated function, stopping at the first failure. Needs
     python scripts/mutation.py --survivors-md MD rerun*.json --carry FIRST_RUN.json
     # a module changed since its first run: rerun that run's tree, with HEAD's killers
     python scripts/mutation.py --modules platoon_env/sim.py --at FIRST_COMMIT ...
+    # modules rerun whole after a change: carry the equivalent verdicts of the md before
+    # (by function and mutated line) and keep its sections of the modules not rerun
+    python scripts/mutation.py --survivors-md MD run*.json --carry-md OLD.md --keep-md OLD.md
 
 Two settings matter for honest verdicts:
 
@@ -149,6 +152,8 @@ OUT_OF_SCOPE = re.compile("\u01c1VecAgent\u01c1")
 #: where that function holds that line. A run of a module that changed since (sim at
 #: HEAD) carries the named verdicts over by key: ``--survivors-md ... --carry OLD.json``
 #: (mutmut numbers a function's mutants in order, so a changed function renumbers them).
+#: Or from an earlier docs/mutation_survivors.md: ``--carry-md OLD.md`` (its E numbers,
+#: so reasons are only ever appended; E57 on were first needed at 2560051).
 def _names(module: str, func: str, *numbers: int) -> tuple[str, ...]:
     return tuple(f"{module}.x_{func}__mutmut_{n}" for n in numbers)
 
