@@ -341,17 +341,14 @@ class ActionMap:
                 raise ValueError(_not_finite(f"{self._name(int(i))}", a[b, i], where))
             a = np.where(finite, a, 0.0)
         bound = self.bound
-        if a.dtype == np.float32 and self._bound32:  # clip selects a or a bound, all
-            c = np.clip(a, -bound, bound)  # float32 numbers: exact in float32, then cast
-            clipped = c != a
-            if self.scale != 1.0:
-                return np.multiply(c, self.scale, dtype=np.float64), clipped
-            return c.astype(np.float64), clipped
-        u = np.clip(a, -bound, bound, dtype=np.float64)  # float32 a: exactly cast first
-        clipped = u != a  # (against a cast exactly to float64)
+        # clip selects a or a bound: with float32 actions and a float32 bound that is
+        # exact in float32; otherwise in float64 (float32 a cast exactly first)
+        exact32 = a.dtype == np.float32 and self._bound32
+        c = np.clip(a, -bound, bound) if exact32 else np.clip(a, -bound, bound, dtype=np.float64)
+        clipped = c != a
         if self.scale != 1.0:  # (a product with 1.0 is the identity, bit for bit)
-            np.multiply(u, self.scale, out=u)
-        return u, clipped
+            return np.multiply(c, self.scale, dtype=np.float64), clipped
+        return c.astype(np.float64, copy=False), clipped
 
     def actions(self, u: F64) -> F64:
         """Physical inputs u [m/s^2] -> actions (scale undone, not clipped)."""
