@@ -45,16 +45,24 @@ def _import_error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
+def _imported(ref: Reference, names: tuple[str, ...], extra: str = "bench") -> list[Any] | None:
+    """The modules ``names``, or None with ``ref.error`` set (the ImportError and the
+    extra that installs them)."""
+    try:
+        return [importlib.import_module(n) for n in names]
+    except ImportError as exc:
+        ref.error = _import_error(exc) + f" (pip install 'platoon-env[{extra}]')"
+        return None
+
+
 def _load_mpe2() -> Reference:
     ref = Reference("mpe2", "ParallelEnv vs MPE simple_spread")
     # pygame (imported by mpe2) prints a banner to stdout unless told not to
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-    try:
-        import mpe2
-    except ImportError as exc:
-        ref.error = _import_error(exc) + " (pip install 'platoon-env[bench]')"
+    mods = _imported(ref, ("mpe2",))
+    if mods is None:
         return ref
-    ref.version = str(getattr(mpe2, "__version__", "?"))
+    ref.version = str(getattr(mods[0], "__version__", "?"))
     errors = []
     for env_name in MPE_ENV_NAMES:
         try:
@@ -71,39 +79,29 @@ def _load_mpe2() -> Reference:
 
 def _load_vmas() -> Reference:
     ref = Reference("vmas", "VectorEnv vs VMAS simple_spread")
-    try:
-        import torch
-        import vmas
-    except ImportError as exc:
-        ref.error = _import_error(exc) + " (pip install 'platoon-env[bench]')"
-        return ref
-    ref.version = str(getattr(vmas, "__version__", "?"))
-    ref.detail = f"torch {torch.__version__}, 1 torch thread"
-    ref.module = vmas
+    mods = _imported(ref, ("torch", "vmas"))
+    if mods is not None:
+        torch, ref.module = mods
+        ref.version = str(getattr(ref.module, "__version__", "?"))
+        ref.detail = f"torch {torch.__version__}, 1 torch thread"
     return ref
 
 
 def _load_psutil() -> Reference:
     ref = Reference("psutil", "RSS cross-check (peak from /proc/self/status on Linux)")
-    try:
-        import psutil
-    except ImportError as exc:
-        ref.error = _import_error(exc) + " (pip install 'platoon-env[bench]')"
-        return ref
-    ref.version = str(psutil.__version__)
-    ref.module = psutil
+    mods = _imported(ref, ("psutil",))
+    if mods is not None:
+        ref.module = mods[0]
+        ref.version = str(ref.module.__version__)
     return ref
 
 
 def _load_sb3() -> Reference:
     ref = Reference("sb3", "SB3 VecEnv vs VectorEnv (info)")
-    try:
-        import stable_baselines3
-    except ImportError as exc:
-        ref.error = _import_error(exc) + " (pip install 'platoon-env[rl]')"
-        return ref
-    ref.version = f"stable-baselines3 {stable_baselines3.__version__}"
-    ref.module = stable_baselines3
+    mods = _imported(ref, ("stable_baselines3",), extra="rl")
+    if mods is not None:
+        ref.module = mods[0]
+        ref.version = f"stable-baselines3 {ref.module.__version__}"
     return ref
 
 
