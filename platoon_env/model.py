@@ -31,6 +31,7 @@ same places, which is why the continuous and the discretised games share one sol
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +45,7 @@ from platoon_env.dynamics import StepCoefficients, expA, lag_entries, step_coeff
 __all__ = ["MODEL_MEMORY_BUDGET", "Model", "estimated_model_bytes", "make_model", "model_of"]
 
 F64 = NDArray[np.float64]
+_THREAD_CACHE = "per_thread"  # Model.cache's key of the threading.local of thread_cache
 
 
 def _read_only(*arrays: NDArray[Any]) -> None:
@@ -72,6 +74,28 @@ class Model:
     group_tau: F64  # (n_g,) distinct engine lags [s], leader included
     gidx: NDArray[np.int64]  # (N+1,) lag group of each vehicle
     cache: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # pickle and deepcopy: the cache is derived (rebuilt on use) and may hold a
+        # threading.local (thread_cache), which neither can copy
+        state = self.__dict__.copy()
+        state["cache"] = {}
+        return state
+
+    def thread_cache(self) -> dict[Any, Any]:
+        """A cache of this model private to the calling thread, for what two threads
+        using the same model must not share (the step's scratch arrays,
+        :func:`platoon_env.sim._scratch`). Its entries are freed with their thread (a
+        ``threading.local``), where entries keyed by thread id would stay, one set per
+        thread that ever used the model."""
+        local = self.cache.get(_THREAD_CACHE)
+        if local is None:
+            local = self.cache.setdefault(_THREAD_CACHE, threading.local())
+        try:
+            out: dict[Any, Any] = local.cache
+        except AttributeError:
+            out = local.cache = {}
+        return out
 
     # ------------------------------------------------------------ scalars
     @property

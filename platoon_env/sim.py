@@ -34,7 +34,6 @@ constant of the initial state alone, reported as ``shaping_offset`` = -Phi_0.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple, overload
 
@@ -366,14 +365,16 @@ def fields_buffer(model: Model, B: int) -> F64:
 def _scratch(model: Model, B: int, fields: bool) -> tuple[_FlatCoefficients, _Views | None]:
     """The step coefficients of a block of B platoons (:func:`_coefficients`, with their
     scratch) and, if ``fields``, :func:`_views` of a :func:`fields_buffer` of B platoons
-    that every step of ``model`` in this thread reuses (cached: no large array allocated
-    a step; what its scratch slots hold is never read)."""
-    key = ("scratch_fields", B, threading.get_ident())
-    if fields and key not in model.cache:
+    that every step of ``model`` in this thread reuses (cached in
+    :meth:`~platoon_env.model.Model.thread_cache`: no large array allocated a step; what
+    its scratch slots hold is never read)."""
+    cache = model.thread_cache()
+    key = ("scratch_fields", B)
+    if fields and key not in cache:
         F = fields_buffer(model, B)
         F[:9] = 0.0
-        model.cache[key] = _views(F, B, model.n_followers + 1)
-    return _coefficients(model, B), model.cache[key] if fields else None
+        cache[key] = _views(F, B, model.n_followers + 1)
+    return _coefficients(model, B), cache[key] if fields else None
 
 
 class _StepOut(NamedTuple):
@@ -598,8 +599,9 @@ def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
 def _coefficients(model: Model, B: int) -> _FlatCoefficients:
     """The step coefficients of :func:`_propagate` for a block of B, with its scratch
     (cached per thread)."""
-    key = ("flat_coeffs", B, threading.get_ident())
-    c: _FlatCoefficients | None = model.cache.get(key)
+    cache = model.thread_cache()
+    key = ("flat_coeffs", B)
+    c: _FlatCoefficients | None = cache.get(key)
     if c is None:
         co, n1 = model.coeffs, model.n_followers + 1
         T = np.zeros((3, B * n1))
@@ -618,7 +620,7 @@ def _coefficients(model: Model, B: int) -> _FlatCoefficients:
 
             c = _FlatCoefficients(np.array(co.dt), neg_dt, np.tile(co.aa, B),
                                   tile(co.pa, co.va), tile(co.pu, co.vu, co.au), *scratch)
-        model.cache[key] = c
+        cache[key] = c
     return c
 
 

@@ -150,3 +150,32 @@ def test_free_rows_of_mixed_steps_and_lags() -> None:
     for b, kb in enumerate(k):
         np.testing.assert_array_equal(rows[b], m.free_row(int(kb)))
         np.testing.assert_array_equal(rows[b], m.free_coeffs[kb])
+
+
+def test_pickle_and_deepcopy_drop_the_cache() -> None:
+    """A model whose cache holds a thread cache (a threading.local, which pickle and
+    deepcopy cannot copy) pickles and deep-copies: the copy's cache starts empty, its
+    arrays are equal, and it steps to the same bits."""
+    import copy
+    import pickle
+
+    from platoon_env import sim
+
+    model = make_model(paper_example())
+    B, n = 4, model.n_followers
+    x0 = np.repeat(model.config.x0[None], B, axis=0)
+    u = np.random.default_rng(0).uniform(-1, 1, (B, n))
+
+    def step(m):
+        res, _ = sim.step_observe(m, sim.init(m, x0), u,
+                                  observations=np.empty((B, n, sim.OBS_DIM), np.float32))
+        return res.state.x.tobytes(), res.reward.tobytes()
+
+    ref = step(model)
+    model.gamma(0, 0, 0, "discrete")  # and an entry of the shared cache
+    assert model.thread_cache() and model.cache
+    for twin in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model)):
+        assert twin.cache == {}
+        np.testing.assert_array_equal(twin.free_group, model.free_group)
+        assert step(twin) == ref
+        assert twin.thread_cache() is not model.thread_cache()

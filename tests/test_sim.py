@@ -13,7 +13,7 @@ import pytest
 import scipy.linalg
 
 from platoon_env import PlatoonConfig, game, paper_example, paper_random, sim
-from platoon_env.model import model_of
+from platoon_env.model import make_model, model_of
 
 TAUS = (0.4, 0.7, 0.3)  # followers; the leader gets 0.9
 LEADER = (0.5, -1.0, 2.0, 0.0, -0.5, 1.5)
@@ -424,6 +424,44 @@ def test_blocked_step_equals_the_unblocked_step(name: str) -> None:
         state = ref.state
     assert collided
     assert state.k.max() > cfg.n_steps  # stepped past T (the core does not stop there)
+
+
+def test_step_scratch_is_freed_with_its_thread() -> None:
+    """The step's scratch lives in Model.thread_cache (a threading.local): a thread's
+    own arrays, not the main thread's, and gone once the thread ends (an entry keyed by
+    thread id would stay for every thread that ever stepped the model)."""
+    import gc
+    import threading
+    import weakref
+
+    cfg = _config(**PARITY_CONFIGS["hetero_terminal"])
+    model = make_model(cfg)
+    B, n = 8, cfg.n_followers
+    state = sim.init(model, _x0(cfg, B))
+    u = np.zeros((B, n))
+
+    def step() -> None:
+        sim.step_observe(model, state, u,
+                         observations=np.empty((B, n, sim.OBS_DIM), dtype=np.float32))
+
+    step()
+    mine = model.thread_cache()
+    assert mine  # the coefficients and the fields' scratch of this thread
+    refs: list[weakref.ref] = []
+
+    def worker() -> None:
+        step()
+        theirs = model.thread_cache()
+        assert theirs is not mine and theirs.keys() == mine.keys()
+        refs.extend(weakref.ref(v.F) if isinstance(v, sim._Views) else weakref.ref(v.T)
+                    for v in theirs.values())
+
+    th = threading.Thread(target=worker)
+    th.start()
+    th.join()
+    gc.collect()
+    assert len(refs) == 2 and all(r() is None for r in refs)
+    assert model.thread_cache() is mine
 
 
 def test_step_observe_scratch_is_per_thread() -> None:
