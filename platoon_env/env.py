@@ -14,7 +14,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from platoon_env import information, sim
+from platoon_env import information, sim, sim_one
 from platoon_env.batch import check_count
 from platoon_env.config import RL_U_MAX, PlatoonConfig
 from platoon_env.model import model_of
@@ -43,8 +43,8 @@ __all__ = [
 ]
 
 AgentID = str
-#: Platoons of up to this many followers step on Python floats (``sim.one_step``, the
-#: same bits as the batched core), larger ones on the batched core: beyond it the
+#: Platoons of up to this many followers step on Python floats (``sim_one.one_step``,
+#: the same bits as the batched core), larger ones on the batched core: beyond it the
 #: per-vehicle Python work costs more than the numpy calls it saves.
 FLOAT_PATH_MAX_FOLLOWERS = 32
 _INFO_KEYS = (
@@ -190,11 +190,12 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         #: the core state (batch of one); on the float path built from ``_one`` when
         #: asked for (``None`` then until someone does)
         self._state: sim.SimState | None = None
-        #: small platoons step on floats (sim.one_step: the core's equations and bits,
-        #: without ~60 numpy calls on 5-element arrays); larger ones on the batched core
+        #: small platoons step on floats (sim_one.one_step: the core's equations and
+        #: bits, without ~60 numpy calls on 5-element arrays); larger ones on the batched
+        #: core
         self._fast = config.n_followers <= FLOAT_PATH_MAX_FOLLOWERS
-        self._one: sim.OneState | None = None  # the state on the float path
-        self._fields: list[list[float]] = []  # its observation fields (sim.one_fields)
+        self._one: sim_one.OneState | None = None  # the state on the float path
+        self._fields: list[list[float]] = []  # its observation fields (sim_one.one_fields)
         #: what the followers know (platoon_env.information), None with perfect information
         self._info: information.InfoState | None = None
         self._clipped: list[bool] = [False] * config.n_followers
@@ -241,9 +242,9 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         if self.config.imperfect_information:  # drawn after the initial state
             self._info = information.init(
                 self.model, x0, information.draw(self.model, self._rng, step=False))
-        self._one = sim.one_state(self._state) if self._fast else None
+        self._one = sim_one.one_state(self._state) if self._fast else None
         if self._one is not None:
-            self._fields = sim.one_fields(self.model, self._one)
+            self._fields = sim_one.one_fields(self.model, self._one)
         self._clipped = [False] * self.config.n_followers
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos()
@@ -263,7 +264,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
             raise RuntimeError("step() called after the episode ended; call reset() first")
         if self._one is not None:  # the float path
             u, self._clipped = self.action_map.inputs_of(actions)
-            self._one, reward, terminated, self._fields = sim.one_step(
+            self._one, reward, terminated, self._fields = sim_one.one_step(
                 self.model, self._one, u)
             self._state = None
             truncated, k = False, self._one.k  # (the core never truncates)
@@ -312,7 +313,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
 
     def state(self) -> NDArray[np.float32]:
         if self._one is not None:
-            return sim.one_global_state(self.model, self._one)
+            return sim_one.one_global_state(self.model, self._one)
         if self._state is None:
             raise RuntimeError("state() called before reset()")
         return sim.global_state(self.model, self._state)[0]
@@ -323,7 +324,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         if self._state is None:
             if self._one is None:
                 raise RuntimeError("the env has not been reset")
-            self._state = sim.batch_of_one(self._one)
+            self._state = sim_one.batch_of_one(self._one)
         return self._state
 
     @property
@@ -347,7 +348,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
     # -------------------------------------------------------------- helpers
     def _observations(self) -> dict[AgentID, NDArray[np.float32]]:
         if self._one is not None:
-            obs = sim.one_observation(self.model, self._one, self._fields, self._info,
+            obs = sim_one.one_observation(self.model, self._one, self._fields, self._info,
                                       self._state)
         else:
             assert self._state is not None
@@ -358,7 +359,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         one = self._one
         if one is None:
             assert self._state is not None
-            one = sim.one_state(self._state)
+            one = sim_one.one_state(self._state)
         t = float(one.k) * self.config.dt
         p = one.p
         columns = zip(

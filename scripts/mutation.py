@@ -57,8 +57,10 @@ CORE: dict[str, list[str]] = {
     "platoon_env/dynamics.py": ["tests/test_dynamics.py", "tests/test_model.py"],
     "platoon_env/game.py": ["tests/test_game.py", "tests/test_sim.py",
                             "tests/test_collision_game.py", "tests/test_nashconv.py"],
-    "platoon_env/sim.py": ["tests/test_sim.py", "tests/test_game.py", "tests/test_env.py",
-                           "tests/test_information.py"],
+    "platoon_env/sim.py": ["tests/test_sim.py", "tests/test_sim_one.py", "tests/test_game.py",
+                           "tests/test_env.py", "tests/test_information.py"],
+    "platoon_env/sim_one.py": ["tests/test_sim_one.py", "tests/test_env.py",
+                               "tests/test_game.py", "tests/test_information.py"],
     "platoon_env/batch.py": ["tests/test_batch.py", "tests/test_vector.py",
                              "tests/test_rl_vec_env.py", "tests/test_information.py"],
     "platoon_env/nashconv.py": ["tests/test_nashconv.py"],
@@ -89,7 +91,7 @@ PLANTED: list[tuple[str, str, str, str, str]] = [
     ("state_absolute", "platoon_env/sim.py",
      "per[..., 0] = x[..., 0] - x[:, :1, 0]", "per[..., 0] = x[..., 0]",
      "state() holds absolute positions, not positions relative to the leader"),
-    ("state_absolute_float", "platoon_env/sim.py",
+    ("state_absolute_float", "platoon_env/sim_one.py",
      "vals += (P - p0, V, A, U)", "vals += (P, V, A, U)",
      "the same in the float path (the ParallelEnv's state())"),
     ("no_leader_lag_guard", "baselines/paper.py",
@@ -98,14 +100,14 @@ PLANTED: list[tuple[str, str, str, str, str]] = [
     ("relative_wrong_pi", "platoon_env/nashconv.py",
      "self.nash_conv / self.pi_policy.sum(axis=-1)", "self.nash_conv / self.pi_br.sum(axis=-1)",
      "NashConvResult.relative divided by the best responses' PI"),
-    ("penalty_every_step_float", "platoon_env/sim.py",
+    ("penalty_every_step_float", "platoon_env/sim_one.py",
      "pen = [cp * (1.0 if now and not before else 0.0)", "pen = [cp * (1.0 if now else 0.0)",
-     "the same in the ParallelEnv's float path (sim.one_step)"),
+     "the same in the ParallelEnv's float path (sim_one.one_step)"),
     ("leader_input_late", "platoon_env/sim.py",
      "u[:, 0] = _floats(model).leader_u[min(k0, K - 1)]",
      "u[:, 0] = _floats(model).leader_u[min(k0 + 1, K - 1)]",
      "the leader applies u_0[k+1] on step k"),
-    ("leader_input_late_float", "platoon_env/sim.py",
+    ("leader_input_late_float", "platoon_env/sim_one.py",
      "u = [c.leader_u[min(k, K - 1)], *u_followers]",
      "u = [c.leader_u[min(k + 1, K - 1)], *u_followers]",
      "the same in the float path"),
@@ -167,13 +169,19 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
-_SIM = "platoon_env.sim"
+_SIM, _ONE = "platoon_env.sim", "platoon_env.sim_one"
 _VE = "platoon_env.vector.xǁPlatoonVectorEnvǁ"
 _BA, _PBA = "platoon_env.batch", "platoon_env.batch.xǁPlatoonBatchǁ"
 
 
 def _sim(*funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
     return tuple(f"{_SIM}.x_{f}__mutmut_{n}" for f, n in funcs_numbers)
+
+
+def _one(*funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
+    """Mutants of sim_one (the float path, moved out of sim at its first run there: the
+    functions verbatim, so mutmut numbers their mutants as it did in sim)."""
+    return tuple(f"{_ONE}.x_{f}__mutmut_{n}" for f, n in funcs_numbers)
 
 
 def _each(func: str, *numbers: int) -> tuple[tuple[str, int], ...]:
@@ -248,8 +256,8 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         ("_fields", 33), *_each("_step_block", 189, 195, 197), *_each("_uniform_step", 1, 4, 6,
                                                                         12),
         *_each("_components", 11, 12, 20, 21, 22), ("_differences", 1), ("_propagate", 11),
-        *_each("_coefficients", 2, 3, 7, 8, 9, 10, 11, 64), *_each("_floats", 1, 2, 41),
-        ("one_observation", 8)) + (
+        *_each("_coefficients", 2, 3, 7, 8, 9, 10, 11, 64), *_each("_floats", 1, 2, 41)) + (
+        *_one(("one_observation", 8)),
         _at("_free_errors",
             "- s = _state_differences(model, x, k, _uniform_step(k), d) / + s = "
              "_state_differences(model, x, k, None, d)"),
@@ -284,7 +292,7 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "a slice end past the last index (x[..., 1:4] of 3 components, F[9:13] of 12 rows)":
         _sim(("global_state", 32), ("fields_buffer", 8)),
     "a zero collision penalty accumulated instead of skipped (penalty >= 0): adds 0.0":
-        _sim(("_step", 46), ("one_step", 149)),
+        (*_sim(("_step", 46)), *_one(("one_step", 149))),
     "at_end is a fresh array that nothing reads after this line: copying it or not "
     "changes nothing": _sim(*_each("_step", 270, 271, 272)),
     "effort_rate's relative branch is taken for any mode but \"absolute\", and this line "
@@ -316,14 +324,14 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
     "values and masks; a state's fields) with strict False or omitted": (
         *_names(_BA, "_put_rows", 4, 7, 8), *_in(_PBA, ("seed", 7), ("seed", 10),
                                                   ("seed", 12)),
-        *_sim(*_each("one_global_state", 11, 16, 17),
+        *_one(*_each("one_global_state", 11, 16, 17),
               *_each("one_step", 61, 64, 65, 105, 108, 109, 114, 117, 118, 130, 133, 134, 143,
                      146, 147, 162, 165, 166, 171, 174, 175, 180, 183, 184, 219, 222, 223,
                      279, 283, 284, 297, 300, 301)),
         *_in(_VE, ("_infos", 42), ("_infos", 46), ("_infos", 47))),
     "a field of the intermediate OneState that one_fields does not read and _replace "
     "overwrites (terminal, collision_cost, potential, done)":
-        _sim(*_each("one_step", 192, 193, 195, 200, 224)),
+        _one(*_each("one_step", 192, 193, 195, 200, 224)),
     "_sum_in_order's two ways add in the same order (n = 4 by reduction, n = 5 column by "
     "column), and np.add.reduce's default axis is 0": tuple(
         f"platoon_env.vector.x__sum_in_order__mutmut_{n}" for n in (6, 7, 11)),
@@ -332,11 +340,11 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         _VE, ("reset", 22), ("reset", 24), ("reset", 26), ("reset", 58), ("step", 18)),
     "`<=` for `<` where equality picks the same number (min_gap on a tie m == gap) or "
     "has probability zero (a sampled gap exactly r_i; the config refuses such a fixed "
-    "start)": (*_sim(("one_step", 139), ("_rejection_sample", 35)),),
+    "start)": (*_one(("one_step", 139)), *_sim(("_rejection_sample", 35))),
     "the steps k of any integer dtype (the int64 cast dropped): they enter only "
     "comparisons, np.minimum and indexing": _sim(("free_errors", 12), ("free_errors", 14)),
     "numpy's default dtype for a Python int is int64 here, for a Python bool bool":
-        _sim(*_each("batch_of_one", 38, 40, 50, 52, 54, 56)),
+        _one(*_each("batch_of_one", 38, 40, 50, 52, 54, 56)),
     "a sampling retry cap of 1001 instead of 1000: differs only for a draw that needs "
     "exactly 1001 tries": _sim(("sample_initial_states", 1),
                                ("sample_initial_states_per_platoon", 1)),

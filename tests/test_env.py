@@ -667,10 +667,10 @@ def _same_bits(a: object, b: object, what: str) -> None:
 
 @pytest.mark.parametrize("name", list(FLOAT_PATH_CONFIGS))
 def test_float_path_equals_the_batched_core(name: str) -> None:
-    """A small platoon steps on Python floats (sim.one_step); the batched core (a batch
-    of one) must give the same bits: observations, rewards, flags, infos, the global
-    state, the core state and the information state, over several episodes of random
-    actions (clipping included), through resets and the episode ends."""
+    """A small platoon steps on Python floats (sim_one.one_step); the batched core (a
+    batch of one) must give the same bits: observations, rewards, flags, infos, the
+    global state, the core state and the information state, over several episodes of
+    random actions (clipping included), through resets and the episode ends."""
     fast, core = _float_path_pair(name)
     rng = np.random.default_rng(3)
     for episode in range(3):

@@ -4,8 +4,8 @@ equivalent mutant). Each test checks documented behaviour against a reference wr
 out here (a hand computation, scipy, an independent env), through public APIs only, so
 that the core can be restructured under them.
 
-Sections follow the mutated modules: sim, batch, vector, rl.vec_env, nashconv and
-best_response, baselines.nash, baselines.paper.
+Sections follow the mutated modules: sim, sim_one, game, batch, vector, rl.vec_env,
+nashconv and best_response, baselines.nash, baselines.paper.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from platoon_env import (
     paper_example,
     paper_random,
     sim,
+    sim_one,
 )
 from platoon_env.batch import PlatoonBatch, check_initial_states
 from platoon_env.model import model_of
@@ -303,42 +304,6 @@ def test_free_errors_with_two_lag_groups() -> None:
             np.testing.assert_allclose(yhat[b, i - 1], ref, rtol=1e-11, atol=1e-11)
 
 
-def test_the_float_path_of_one_platoon() -> None:
-    """sim.one_step (the ParallelEnv's float path) against the batched step: a penalty
-    below one, a gap exactly r, stepping past T; one_state / one_observation round
-    trips."""
-    cfg = paper_example(dt=0.1, collision_penalty=0.5)
-    model = model_of(cfg)
-    state = sim.init(model, cfg.x0[None])
-    one = sim.one_state(state)
-    for _ in range(cfg.n_steps):
-        res = sim.step(model, state, np.zeros((1, 4)))
-        one, reward, terminated, _ = sim.one_step(model, one, [0.0] * 4)
-        np.testing.assert_allclose(reward, res.reward[0], rtol=1e-12, atol=1e-12)
-        assert one.penalty == res.state.penalty[0].tolist()
-        assert terminated == bool(res.terminated[0]) and one.done == terminated
-        state = res.state
-    assert sum(one.penalty) >= 0.5
-    assert sim.one_state(state).done  # a finished episode stays finished
-    past, *_ = sim.one_step(model, one, [0.0] * 4)  # past T: the leader's last input
-    assert past.u_prev[0] == model.leader_u[-1]
-    standing = paper_example(n_followers=2, dt=0.1)
-    m2 = model_of(standing)
-    x = np.zeros((1, 3, 3))
-    x[0, :, 0] = [0.0, -1.0, -2.0]  # gaps exactly r = 1
-    nxt, *_ = sim.one_step(m2, sim.one_state(sim.init(m2, x)), [0.0, 0.0])
-    assert nxt.in_collision == [False, False]
-    info_cfg = paper_random(sensor_noise=(0.1, 0.0, 0.0), v2v_delay=1)
-    env = PlatoonParallelEnv(info_cfg)
-    env.reset(seed=0)
-    m3 = model_of(info_cfg)
-    one3 = sim.one_state(env.sim_state)
-    fields = sim.one_fields(m3, one3)
-    with_state = sim.one_observation(m3, one3, fields, env.info_state, env.sim_state)
-    np.testing.assert_array_equal(sim.one_observation(m3, one3, fields, env.info_state),
-                                  with_state)
-
-
 @pytest.mark.parametrize("ca", ["terminal", "off"])
 def test_done_of_platoons_at_different_steps_without_collision_termination(ca: str) -> None:
     """Platoons at different steps, no termination on collision: the new state's ``done``
@@ -356,6 +321,43 @@ def test_done_of_platoons_at_different_steps_without_collision_termination(ca: s
     for b in range(3):
         alone = sim.step(model, _at_step(sim.init(model, x[b:b + 1]), [k[b]]), np.zeros((1, 3)))
         assert alone.state.done.tolist() == [expected[b]]
+
+
+# ---------------------------------------------------------------- platoon_env.sim_one
+def test_the_float_path_of_one_platoon() -> None:
+    """sim_one.one_step (the ParallelEnv's float path) against the batched step: a penalty
+    below one, a gap exactly r, stepping past T; one_state / one_observation round
+    trips."""
+    cfg = paper_example(dt=0.1, collision_penalty=0.5)
+    model = model_of(cfg)
+    state = sim.init(model, cfg.x0[None])
+    one = sim_one.one_state(state)
+    for _ in range(cfg.n_steps):
+        res = sim.step(model, state, np.zeros((1, 4)))
+        one, reward, terminated, _ = sim_one.one_step(model, one, [0.0] * 4)
+        np.testing.assert_allclose(reward, res.reward[0], rtol=1e-12, atol=1e-12)
+        assert one.penalty == res.state.penalty[0].tolist()
+        assert terminated == bool(res.terminated[0]) and one.done == terminated
+        state = res.state
+    assert sum(one.penalty) >= 0.5
+    assert sim_one.one_state(state).done  # a finished episode stays finished
+    past, *_ = sim_one.one_step(model, one, [0.0] * 4)  # past T: the leader's last input
+    assert past.u_prev[0] == model.leader_u[-1]
+    standing = paper_example(n_followers=2, dt=0.1)
+    m2 = model_of(standing)
+    x = np.zeros((1, 3, 3))
+    x[0, :, 0] = [0.0, -1.0, -2.0]  # gaps exactly r = 1
+    nxt, *_ = sim_one.one_step(m2, sim_one.one_state(sim.init(m2, x)), [0.0, 0.0])
+    assert nxt.in_collision == [False, False]
+    info_cfg = paper_random(sensor_noise=(0.1, 0.0, 0.0), v2v_delay=1)
+    env = PlatoonParallelEnv(info_cfg)
+    env.reset(seed=0)
+    m3 = model_of(info_cfg)
+    one3 = sim_one.one_state(env.sim_state)
+    fields = sim_one.one_fields(m3, one3)
+    with_state = sim_one.one_observation(m3, one3, fields, env.info_state, env.sim_state)
+    np.testing.assert_array_equal(sim_one.one_observation(m3, one3, fields, env.info_state),
+                                  with_state)
 
 
 # ---------------------------------------------------------------- platoon_env.game

@@ -280,9 +280,10 @@ def test_episode_end_flags() -> None:
 
 
 # ---------------------------------------------------------------- fused and float paths
-#: Configs for the parity tests of the core's fused and float paths: every reward and
-#: collision-avoidance mode, both efforts, shared and per-vehicle lags, a braking leader
-#: (heterogeneous lags of _config), penalties.
+#: Configs for the parity tests of the core's fused path (here) and of the float path of
+#: one platoon (tests/test_sim_one.py): every reward and collision-avoidance mode, both
+#: efforts, shared and per-vehicle lags, a braking leader (heterogeneous lags of
+#: _config), penalties.
 PARITY_CONFIGS = {
     "hetero_terminal": dict(),
     "hetero_shaped_running_relative": dict(reward_mode="shaped", collision_avoidance="running",
@@ -348,37 +349,6 @@ def test_step_observe_equals_step_then_observe(name: str) -> None:
         state = plain.state
         if state.done.any():
             break
-
-
-@pytest.mark.parametrize("name", list(PARITY_CONFIGS))
-def test_float_path_functions_equal_the_batched_core(name: str) -> None:
-    """sim.one_step / one_fields / one_observation / one_global_state (one platoon on
-    Python floats) against step / observe / global_state of a batch of one, bit for
-    bit, over whole episodes; batch_of_one and one_state convert losslessly."""
-    cfg = _config(**PARITY_CONFIGS[name])
-    model = model_of(cfg)
-    rng = np.random.default_rng(1)
-    for seed in range(4):
-        state = sim.init(model, _x0(cfg, 1, seed))
-        one = sim.one_state(state)
-        _assert_same_state(sim.batch_of_one(one), state)
-        fields = sim.one_fields(model, one)
-        assert _bits(sim.one_observation(model, one, fields)) == _bits(
-            sim.observe(model, state)[0])
-        for _ in range(cfg.n_steps):
-            u = rng.uniform(-4, 4, (1, cfg.n_followers))
-            res = sim.step(model, state, u)
-            one, reward, terminated, fields = sim.one_step(model, one, u[0].tolist())
-            _assert_same_state(sim.batch_of_one(one), res.state)
-            assert _bits(np.array(reward)) == _bits(res.reward[0])
-            assert terminated == bool(res.terminated[0]) == one.done
-            assert _bits(sim.one_observation(model, one, fields)) == _bits(
-                sim.observe(model, res.state)[0])
-            assert _bits(sim.one_global_state(model, one)) == _bits(
-                sim.global_state(model, res.state)[0])
-            state = res.state
-            if terminated:
-                break
 
 
 # ---------------------------------------------------------------- the blocked step
