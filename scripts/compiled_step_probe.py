@@ -12,8 +12,8 @@ vehicle-step at batch B over the N sweep of ``platoon-env bench``:
 
 * ``kernel, reused outputs``: the loop alone, writing into the same arrays each step;
 * ``kernel, fresh outputs``: each step's outputs new ``np.empty`` arrays, as the env's
-  contract requires (a state, its infos and its observation are kept by their holders:
-  docs/env.md);
+  contract requires (a state, its infos and its observation are values their holders
+  keep: the PlatoonVectorEnv docstring);
 * ``numpy VectorEnv``: ``bench.vector_env_step``, the package's step, in the same run;
 * ``numpy core``: its core call alone (``sim.step_observe`` with the observations);
 * ``projected``: the kernel with fresh outputs plus what the VectorEnv spends outside
