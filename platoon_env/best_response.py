@@ -155,18 +155,21 @@ def best_response(
         x = dynamics.integrate_zoh(x0, u, t.coeffs)
     obj = RunningObjective(t, x, u, effort)
     for i in range(n):
-        best: tuple[float, F64, bool] | None = None
+        runs: list[tuple[float, F64, bool]] = []
         for v0 in (v_q[:, i], v_real[:, i]):
             res = scipy.optimize.minimize(
                 obj.value_grad, v0, args=(i,), jac=True, method="L-BFGS-B",
                 options={"maxiter": maxiter, "gtol": 1e-10, "ftol": 1e-15, "maxcor": 30},
             )
             ok = bool(res.success) or float(np.max(np.abs(res.jac))) < 1e-7
-            if best is None or res.fun < best[0]:
-                best = (float(res.fun), np.asarray(res.x, dtype=float), ok)
-        assert best is not None
-        pi[i], v[:, i], converged[i] = best
-        yT[i] = obj.errors(best[1], i)[-1]
+            runs.append((float(res.fun), np.asarray(res.x, dtype=float), ok))
+        f, v[:, i], ok = min(runs, key=lambda run: run[0])  # the first of equal costs
+        # a run that stopped at round-off (a failed line search, its gradient a little
+        # above 1e-7) is converged when a converged run reached its cost to 1e-12: the
+        # same minimum, found from both starts
+        converged[i] = ok or any(ok_r and f_r - f <= 1e-12 * abs(f) for f_r, _, ok_r in runs)
+        pi[i] = f
+        yT[i] = obj.errors(v[:, i], i)[-1]
     return BestResponse(pi=pi, u=inputs_from_v(v), y_terminal=yT, numerical=True,
                         method="L-BFGS (K-dim, adjoint gradient)", converged=converged)
 

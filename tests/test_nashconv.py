@@ -269,6 +269,22 @@ def test_running_ca_best_responses_converge_where_lbfgs_stops_on_its_cost() -> N
         assert br.pi[i - 1] == pytest.approx(fmin, rel=1e-9)
 
 
+def test_running_ca_best_response_found_from_both_starts_is_converged() -> None:
+    """The linear controller's inputs (dt = 0.5, omega = 100): vehicle 4's L-BFGS from
+    the quadratic BR ends in a failed line search at round-off (gradient 1.7e-7, above
+    the 1e-7 that counts without the solver's success), the run from the realised
+    inputs converges to the same cost within 1.2e-14 relative: the best response is
+    reported converged (it was not), and brute force agrees with it."""
+    cfg = game_config(paper_example(dt=0.5, collision_avoidance="running", omega=100.0),
+                      None, None)
+    r = rollout(cfg, make_baseline("linear", cfg), 0)
+    br = best_response(cfg, r.x[0], r.u, x=r.x)
+    assert br.converged.all()
+    fmin, _ = _brute_force(cfg, r.x[0], r.u, 4, starts=(br.u[:, 3],))
+    assert br.pi[3] == pytest.approx(fmin, rel=1e-9)
+    assert br.pi[3] <= fmin * (1 + 1e-12)
+
+
 def test_best_response_computes_in_float64() -> None:
     """x0 and u wider than float64 (np.longdouble) are rounded on entry: float64 out, the
     bits of the float64 inputs (for every collision term)."""
