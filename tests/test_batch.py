@@ -38,11 +38,18 @@ def random_actions(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarr
     return rng.uniform(-1.3, 1.3, shape).astype(np.float32)
 
 
-def parallel_envs(cfg: PlatoonConfig, B: int, seed: int) -> list[PlatoonParallelEnv]:
+def parallel_envs(cfg: PlatoonConfig, B: int, seed: int
+                  ) -> tuple[list[PlatoonParallelEnv], list[tuple[dict[str, Any], dict[str, Any]]]]:
+    """The independent twins of a batch seeded ``seed``: B ParallelEnvs, env b reset with
+    seed + b, and what their resets returned (observations, infos)."""
     envs = [PlatoonParallelEnv(cfg) for _ in range(B)]
-    for b, e in enumerate(envs):
-        e.reset(seed=seed + b)
-    return envs
+    return envs, [e.reset(seed=seed + b) for b, e in enumerate(envs)]
+
+
+def stacked(per_env: list[dict[str, Any]], agents: list[str]) -> np.ndarray:
+    """The per-agent values of several ParallelEnvs stacked env after env, agent after
+    agent (the order of an SB3 VecEnv's sub-envs)."""
+    return np.stack([values[ag] for values in per_env for ag in agents])
 
 
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
@@ -54,7 +61,7 @@ def test_batch_equals_independent_parallel_envs(scenario: str) -> None:
     batch = PlatoonBatch(cfg, B)
     batch.seed(SEED, np.arange(B))
     batch.reset()
-    refs = parallel_envs(cfg, B, SEED)
+    refs, _ = parallel_envs(cfg, B, SEED)
     rng = np.random.default_rng(1)
     agents = refs[0].possible_agents
     for _ in range(3 * cfg.n_steps):

@@ -27,6 +27,8 @@ from platoon_env.model import model_of
 from platoon_env.spaces import observation_space
 from platoon_env.vector import PlatoonVectorEnv
 
+from .test_batch import parallel_envs, stacked
+
 SEED = 11
 NOISE = (0.1, 0.1, 0.2)
 
@@ -322,9 +324,7 @@ def test_vector_env_equals_parallel_envs_with_information_infos() -> None:
     B = 2
     venv = PlatoonVectorEnv(num_envs=B, config=cfg)
     venv.reset(seed=SEED)
-    refs = [PlatoonParallelEnv(cfg) for _ in range(B)]
-    for b, e in enumerate(refs):
-        e.reset(seed=SEED + b)
+    refs, _ = parallel_envs(cfg, B, SEED)
     agents = refs[0].possible_agents
     for _ in range(cfg.n_steps):
         a = np.full((B, 4), 0.1, np.float32)
@@ -354,11 +354,9 @@ def test_sb3_vec_env_honours_the_options(topology: str) -> None:
     assert venv.observation_space.shape == (len(obs_fields(cfg)),)
     venv.seed(SEED)
     obs = venv.reset()
-    refs = [PlatoonParallelEnv(cfg) for _ in range(B)]
-    resets = [e.reset(seed=SEED + b) for b, e in enumerate(refs)]
+    refs, resets = parallel_envs(cfg, B, SEED)
     ref_obs = [o for o, _ in resets]
     agents = refs[0].possible_agents
-    flat = lambda per: np.stack([o[ag] for o in per for ag in agents])  # noqa: E731
 
     def same_infos(got: dict[str, Any], ref: dict[str, Any]) -> bool:
         g, r = _info_part(got), _info_part(ref)
@@ -366,7 +364,7 @@ def test_sb3_vec_env_honours_the_options(topology: str) -> None:
             np.array_equal(g[k], r[k]) for k in INFO_KEYS)
 
     assert obs.shape == (B * n, len(obs_fields(cfg)))
-    assert np.array_equal(obs, flat(ref_obs))
+    assert np.array_equal(obs, stacked(ref_obs, agents))
     for b, (_, ri) in enumerate(resets):
         assert all(same_infos(venv.reset_infos[b * n + i], ri[ag]) for i, ag in enumerate(agents))
     rng = np.random.default_rng(3)
@@ -387,7 +385,7 @@ def test_sb3_vec_env_honours_the_options(topology: str) -> None:
                 for i, ag in enumerate(agents):
                     assert same_infos(venv.reset_infos[b * n + i], ri[ag])
             ref_obs[b] = o
-        assert np.array_equal(obs, flat(ref_obs))
+        assert np.array_equal(obs, stacked(ref_obs, agents))
     assert ends == 3 * B
 
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import platoon_env  # noqa: F401  (registers the ids)
-from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_random
+from platoon_env import PlatoonConfig, paper_random
 
-from .test_batch import SEED
+from .test_batch import SEED, parallel_envs, stacked
 from .test_batch import random_actions as _actions
 from .test_batch import scenario_config as _config
 
@@ -110,12 +110,10 @@ def test_sb3_vec_env_equals_parallel_envs(scenario: str) -> None:
     assert venv.num_envs == B * n
     assert venv.seed(SEED)[: n + 1] == [SEED] * n + [SEED + 1]
     obs = venv.reset()
-    refs = [PlatoonParallelEnv(cfg) for _ in range(B)]
-    ref_resets = [e.reset(seed=SEED + b) for b, e in enumerate(refs)]
+    refs, ref_resets = parallel_envs(cfg, B, SEED)
     ref_obs = [o for o, _ in ref_resets]
     agents = refs[0].possible_agents
-    flat = lambda per: np.stack([o[ag] for o in per for ag in agents])  # noqa: E731
-    assert np.array_equal(obs, flat(ref_obs))
+    assert np.array_equal(obs, stacked(ref_obs, agents))
     offset = ref_resets[1][1][agents[1]]["shaping_offset"]
     assert venv.reset_infos[n + 1] == {"platoon": 1, "vehicle": 2, "shaping_offset": offset}
     rng = np.random.default_rng(2)
@@ -142,7 +140,7 @@ def test_sb3_vec_env_equals_parallel_envs(scenario: str) -> None:
             else:
                 assert all(infos[j] == {} for j in range(b * n, (b + 1) * n))
             ref_obs[b] = o
-        assert np.array_equal(obs, flat(ref_obs))
+        assert np.array_equal(obs, stacked(ref_obs, agents))
     assert n_done >= 2 * B
 
 

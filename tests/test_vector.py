@@ -179,7 +179,7 @@ def test_extreme_platoon_sizes(n: int) -> None:
     B = 2
     env = PlatoonVectorEnv(num_envs=B, config=cfg)
     obs, _ = env.reset(seed=3)
-    refs = parallel_envs(cfg, B, 3)
+    refs, _ = parallel_envs(cfg, B, 3)
     agents = refs[0].possible_agents
     rng = np.random.default_rng(0)
     for _ in range(cfg.n_steps):
