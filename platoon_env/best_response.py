@@ -28,6 +28,7 @@ bounds on the exact ones, and results say ``numerical=True``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,7 +40,7 @@ from platoon_env.config import PlatoonConfig
 from platoon_env.model import Model, model_of
 from platoon_env.terminal_ca import lq_terminal_error, minimize_terminal_ca
 
-__all__ = ["BestResponse", "RunningObjective", "best_response"]
+__all__ = ["BestResponse", "RunningObjective", "best_response", "best_run"]
 
 F64 = NDArray[np.float64]
 
@@ -163,15 +164,28 @@ def best_response(
             )
             ok = bool(res.success) or float(np.max(np.abs(res.jac))) < 1e-7
             runs.append((float(res.fun), np.asarray(res.x, dtype=float), ok))
-        f, v[:, i], ok = min(runs, key=lambda run: run[0])  # the first of equal costs
-        # a run that stopped at round-off (a failed line search, its gradient a little
-        # above 1e-7) is converged when a converged run reached its cost to 1e-12: the
-        # same minimum, found from both starts
-        converged[i] = ok or any(ok_r and f_r - f <= 1e-12 * abs(f) for f_r, _, ok_r in runs)
-        pi[i] = f
+        pi[i], v[:, i], converged[i] = best_run(runs)
         yT[i] = obj.errors(v[:, i], i)[-1]
     return BestResponse(pi=pi, u=inputs_from_v(v), y_terminal=yT, numerical=True,
                         method="L-BFGS (K-dim, adjoint gradient)", converged=converged)
+
+
+def best_run(runs: Sequence[tuple[float, F64, bool]]) -> tuple[float, F64, bool]:
+    """The best of a vehicle's local searches from several starts, each run given as
+    (cost J_i, decision v, converged): the run of the lowest cost (the first of equal
+    costs), converged if it converged, or if a converged run reached its cost to 1e-12
+    relative::
+
+        converged = ok_best  or  any(ok_r and J_r - J_best <= 1e-12 |J_best|)
+
+    The second case is a run that stopped at round-off (L-BFGS-B's line search fails
+    once the decrease it predicts is below the cost's rounding, with a gradient a little
+    above the 1e-7 that counts as converged) at the minimum another start converged to.
+    """
+    if not runs:
+        raise ValueError("runs must hold at least one run, got none")
+    f, v, ok = min(runs, key=lambda run: run[0])
+    return f, v, ok or any(ok_r and f_r - f <= 1e-12 * abs(f) for f_r, _, ok_r in runs)
 
 
 class RunningObjective:

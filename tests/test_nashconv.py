@@ -12,7 +12,7 @@ import scipy.optimize
 
 from baselines import DiscreteNash, ReplayInputs, ZeroInput, make_baseline
 from platoon_env import dynamics, game, paper_example, paper_random
-from platoon_env.best_response import RunningObjective, best_response
+from platoon_env.best_response import RunningObjective, best_response, best_run
 from platoon_env.model import model_of
 from platoon_env.nashconv import game_config, nash_conv
 from platoon_env.policy import FunctionPolicy, rollout
@@ -283,6 +283,27 @@ def test_running_ca_best_response_found_from_both_starts_is_converged() -> None:
     fmin, _ = _brute_force(cfg, r.x[0], r.u, 4, starts=(br.u[:, 3],))
     assert br.pi[3] == pytest.approx(fmin, rel=1e-9)
     assert br.pi[3] <= fmin * (1 + 1e-12)
+
+
+def test_best_run_is_the_lowest_cost_converged_by_agreement() -> None:
+    """best_run: the lowest cost (the first of equal ones), converged if it converged or
+    if a converged run is within 1e-12 relative of its cost (J_r - J <= 1e-12 |J|,
+    equality included), not otherwise."""
+    a, b = np.zeros(3), np.ones(3)
+    f, v, ok = best_run([(2.0, a, False), (1.0, b, False)])
+    assert (f, v, ok) == (1.0, b, False)
+    f, v, ok = best_run([(1.0, a, False), (1.0, b, True)])  # equal costs: the first
+    assert v is a and ok
+    assert best_run([(0.0, a, False), (0.0, b, True)])[2]  # J_r - J = 0 <= 0
+    assert best_run([(1e3, a, False), (1e3 + 1e-10, b, True)])[2]  # 1e-13 relative
+    assert not best_run([(1e3, a, False), (1e3 + 1e-8, b, True)])[2]  # 1e-11: another
+    assert not best_run([(1e3, a, False), (1e3 + 1e-10, b, False)])[2]  # none converged
+    # the bound exactly: J = 4503999999999999, J_r - J = 4504 > fl(1e-12 J) = 4503.99...
+    f = 4503999999999999.0
+    assert not best_run([(f, a, False), (f + 4504.0, b, True)])[2]
+    assert best_run([(f, a, False), (f + 4503.0, b, True)])[2]
+    with pytest.raises(ValueError, match="runs"):
+        best_run([])
 
 
 def test_best_response_computes_in_float64() -> None:
