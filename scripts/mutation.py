@@ -566,6 +566,15 @@ _LATER: dict[int, tuple[str, ...]] = {
             "t: tuple[list[F64], list[F64]] | None = model.cache.get(None)"),
         _at("_scratch",
             "- if fields and key not in model.cache: / + if fields or key not in model.cache:"),
+        # d26ae45: the per-thread scratch in model.thread_cache() (was model.cache keyed by
+        # the thread's id): the same cache misses as above, on the new lines
+        _at("_scratch", "- if fields and key not in cache: / + if fields or key not in cache:"),
+        _at("_coefficients",
+            "- c: _FlatCoefficients | None = cache.get(key) / + c: _FlatCoefficients | None = "
+            "None"),
+        _at("_coefficients",
+            "- c: _FlatCoefficients | None = cache.get(key) / + c: _FlatCoefficients | None = "
+            "cache.get(None)"),
         _at("_state_differences",
             "- s = _scaled_accelerations(model, x[:, :, 2], k, k0, ca.reshape(3, B, n1)) / + "
             "s = _scaled_accelerations(model, x[:, :, 2], k, None, ca.reshape(3, B, n1))"),
