@@ -635,6 +635,10 @@ _LATER: dict[int, tuple[str, ...]] = {
             "- [c[:, :1, None] if model.n_groups == 1 / + [c[:, :2, None] if model.n_groups ="
             "= 1"),),
     35: (
+        *(_on("platoon_env.best_response.x_best_response",
+              "- runs.append((float(res.fun), np.asarray(res.x, dtype=float), ok)) / + runs."
+              f"append((float(res.fun), np.asarray(res.x, {tail}), ok))")
+          for tail in ("dtype=None", "")),
         _at("_coefficients",
             "- c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=float)"
             ", / + c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], ),"),
