@@ -31,7 +31,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from numpy.typing import NDArray
 
-from platoon_env import information, sim
+from platoon_env import information, initial_states, sim
 from platoon_env.config import PlatoonConfig
 from platoon_env.model import Model, model_of
 
@@ -228,7 +228,7 @@ class PlatoonBatch:
             if any(r is None for r in rngs):
                 self.seed(None, rows)
                 rngs = [self.rngs[b] for b in rows.tolist()]
-            x0 = sim.sample_initial_states_per_platoon(self.config, rngs)  # type: ignore[arg-type]
+            x0 = initial_states.sample_initial_states_per_platoon(self.config, rngs)  # type: ignore[arg-type]
         new = sim.init(self.model, x0)
         new_info = None
         if self.config.imperfect_information:

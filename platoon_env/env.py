@@ -14,7 +14,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from platoon_env import information, sim, sim_one
+from platoon_env import information, initial_states, sim, sim_one
 from platoon_env.batch import check_count
 from platoon_env.config import RL_U_MAX, PlatoonConfig
 from platoon_env.model import model_of
@@ -236,7 +236,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         if seed is not None or self._rng is None:
             self._rng, _ = seeding.np_random(seed)
         if x0 is None:  # no initial_state, or None: a start drawn from the config
-            x0 = sim.sample_initial_states(self.config, self._rng, 1)
+            x0 = initial_states.sample_initial_states(self.config, self._rng, 1)
         self._state = sim.init(self.model, x0)
         self._info = None
         if self.config.imperfect_information:  # drawn after the initial state

@@ -17,7 +17,7 @@ paper's weights omega = (6, 3, 8, 5), mu = (12, 10, 1, 5) unless stated otherwis
     follower's (p, v, a) gets independent Gaussian noise of standard deviations
     ``init_noise = (0.5 m, 0.5 m/s, 0.3 m/s^2)``, drawn by the env's generator at
     ``reset(seed=...)``; draws that break the strict order or start with a gap <= r_i are
-    redrawn (``platoon_env.sim.sample_initial_states``). See
+    redrawn (``platoon_env.initial_states.sample_initial_states``). See
     :func:`platoon_env.scenarios.paper_random`.
 ``closing_in``
     Followers faster than the leader at small gaps: leader at 10 m/s, followers at

@@ -61,6 +61,8 @@ CORE: dict[str, list[str]] = {
                            "tests/test_env.py", "tests/test_information.py"],
     "platoon_env/sim_one.py": ["tests/test_sim_one.py", "tests/test_env.py",
                                "tests/test_game.py", "tests/test_information.py"],
+    "platoon_env/initial_states.py": ["tests/test_initial_states.py", "tests/test_scenarios.py",
+                                      "tests/test_env.py", "tests/test_batch.py"],
     "platoon_env/batch.py": ["tests/test_batch.py", "tests/test_vector.py",
                              "tests/test_rl_vec_env.py", "tests/test_information.py"],
     "platoon_env/nashconv.py": ["tests/test_nashconv.py"],

@@ -16,9 +16,9 @@ from baselines.collision import (
 )
 from baselines.registry import make_baseline
 from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example
+from platoon_env.initial_states import sample_initial_states
 from platoon_env.policy import rollout
 from platoon_env.scenarios import SCENARIOS
-from platoon_env.sim import sample_initial_states
 from tests.test_collision_helpers import check_equilibrium, env_rollout, full_inputs
 
 #: vehicles 1000 m apart (issue 13: "terminal best response: no stationary point found")

@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 
 import platoon_env  # noqa: F401  (registers the ids)
-from platoon_env import PlatoonParallelEnv, make_config, paper_random, sim
+from platoon_env import PlatoonParallelEnv, initial_states, make_config, paper_random, sim
 from platoon_env.config import PlatoonConfig
 from platoon_env.information import (
     INFO_KEYS,
@@ -128,7 +128,7 @@ def test_null_effects_reproduce_the_default_env_bit_for_bit(topology: str) -> No
             assert {k: v for k, v in i[a].items() if k not in INFO_KEYS} == i_ref[a]
     # the core function itself: a null information state changes nothing
     model = model_of(_cfg())
-    x0 = sim.sample_initial_states(model.config, np.random.default_rng(0), 3)
+    x0 = initial_states.sample_initial_states(model.config, np.random.default_rng(0), 3)
     s = sim.init(model, x0)
     info = init(model, x0, draw(model, np.random.default_rng(0), 3, step=False))
     assert np.array_equal(sim.observe(model, s, info), sim.observe(model, s))
@@ -258,7 +258,7 @@ def test_seeding_contract_draw_order() -> None:
     env = PlatoonParallelEnv(cfg)
     env.reset(seed=SEED)
     rng = gym.utils.seeding.np_random(SEED)[0]
-    sim.sample_initial_states(cfg, rng, 1)
+    initial_states.sample_initial_states(cfg, rng, 1)
     model = model_of(cfg)
     first = draw(model, rng, step=False)
     assert first.loss is None

@@ -21,6 +21,7 @@ from platoon_env import (
     PlatoonConfig,
     PlatoonParallelEnv,
     game,
+    initial_states,
     paper_example,
     paper_random,
     sim,
@@ -262,22 +263,6 @@ def test_step_and_free_errors_compute_in_float64() -> None:
     np.testing.assert_array_equal(got_free, sim.free_errors(model, x, k))
 
 
-def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
-    """A start is the config's mean plus sigma times standard normals from the
-    generator (followers only); with zero noise the generator is not touched."""
-    cfg = paper_random(init_noise=(0.01, 0.02, 0.03))
-    x = sim.sample_initial_states(cfg, np.random.default_rng(3), 2)
-    z = np.random.default_rng(3).standard_normal((2, cfg.n_followers, 3))
-    ref = np.repeat(cfg.x0[None], 2, axis=0)
-    ref[:, 1:] += z * np.array(cfg.init_noise)
-    np.testing.assert_array_equal(x, ref)
-    rng = np.random.default_rng(7)
-    before = rng.bit_generator.state
-    exact = sim.sample_initial_states(cfg.replace(init_noise=(0.0, 0.0, 0.0)), rng, 3)
-    assert rng.bit_generator.state == before
-    np.testing.assert_array_equal(exact, np.repeat(cfg.x0[None], 3, axis=0))
-
-
 def test_batched_step_past_the_horizon_with_platoons_apart() -> None:
     cfg = _cfg()
     model = model_of(cfg)
@@ -321,6 +306,23 @@ def test_done_of_platoons_at_different_steps_without_collision_termination(ca: s
     for b in range(3):
         alone = sim.step(model, _at_step(sim.init(model, x[b:b + 1]), [k[b]]), np.zeros((1, 3)))
         assert alone.state.done.tolist() == [expected[b]]
+
+
+# ---------------------------------------------------------------- platoon_env.initial_states
+def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
+    """A start is the config's mean plus sigma times standard normals from the
+    generator (followers only); with zero noise the generator is not touched."""
+    cfg = paper_random(init_noise=(0.01, 0.02, 0.03))
+    x = initial_states.sample_initial_states(cfg, np.random.default_rng(3), 2)
+    z = np.random.default_rng(3).standard_normal((2, cfg.n_followers, 3))
+    ref = np.repeat(cfg.x0[None], 2, axis=0)
+    ref[:, 1:] += z * np.array(cfg.init_noise)
+    np.testing.assert_array_equal(x, ref)
+    rng = np.random.default_rng(7)
+    before = rng.bit_generator.state
+    exact = initial_states.sample_initial_states(cfg.replace(init_noise=(0.0, 0.0, 0.0)), rng, 3)
+    assert rng.bit_generator.state == before
+    np.testing.assert_array_equal(exact, np.repeat(cfg.x0[None], 3, axis=0))
 
 
 # ---------------------------------------------------------------- platoon_env.sim_one

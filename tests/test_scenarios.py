@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from platoon_env import PlatoonConfig, PlatoonParallelEnv, make_config
+from platoon_env.initial_states import sample_initial_states
 from platoon_env.scenarios import PAPER_INITIAL_STATE, SCENARIOS, leader_profile
-from platoon_env.sim import sample_initial_states
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))

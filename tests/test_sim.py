@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from platoon_env import PlatoonConfig, game, paper_example, paper_random, sim
+from platoon_env import PlatoonConfig, paper_example, sim
 from platoon_env.model import make_model, model_of
 
 TAUS = (0.4, 0.7, 0.3)  # followers; the leader gets 0.9
@@ -237,26 +237,6 @@ def test_shaped_rewards_telescope_to_minus_pi_plus_offset() -> None:
         ret += res.reward
         state = res.state
     np.testing.assert_allclose(ret, -sim.pi(state) + offset, rtol=1e-10, atol=1e-12)
-
-
-def test_per_platoon_sampler_matches_core_sampler() -> None:
-    cfg = paper_random(init_noise=(2.0, 0.5, 0.3))  # high noise: many rejections
-    rngs = [np.random.default_rng(i) for i in range(20)]
-    got = sim.sample_initial_states_per_platoon(cfg, rngs)
-    for i in range(20):
-        ref = sim.sample_initial_states(cfg, np.random.default_rng(i), 1)[0]
-        assert np.array_equal(got[i], ref)
-
-
-def test_sampler_respects_order_and_safe_gaps() -> None:
-    cfg = paper_random(init_noise=(2.0, 0.5, 0.3))
-    x = sim.sample_initial_states(cfg, np.random.default_rng(0), 200)
-    assert x.shape == (200, 5, 3)
-    assert (game.gaps(x) > np.array(cfg.safe_distance)).all()
-    np.testing.assert_array_equal(x[:, 0], np.broadcast_to(cfg.x0[0], (200, 3)))
-    with pytest.raises(RuntimeError, match="init_noise"):
-        sim.sample_initial_states(paper_random(init_noise=(50.0, 0.0, 0.0)),
-                                  np.random.default_rng(0), 5, max_tries=3)
 
 
 def test_episode_end_flags() -> None:
