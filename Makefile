@@ -25,7 +25,8 @@ export OMP_NUM_THREADS ?= 1
 # The test modules that need only the core and matplotlib (no torch, no SB3): the floors
 # environment runs these.
 FLOORS_TESTS := tests/test_floors.py tests/test_config.py tests/test_dynamics.py \
-	tests/test_game.py tests/test_model.py tests/test_sim.py tests/test_sim_one.py tests/test_env.py \
+	tests/test_game.py tests/test_model.py tests/test_sim.py tests/test_sim_one.py tests/test_initial_states.py \
+	tests/test_env.py \
 	tests/test_spaces.py tests/test_batch.py tests/test_vector.py tests/test_scenarios.py \
 	tests/test_gym_env.py tests/test_nashconv.py tests/test_agent.py \
 	tests/test_policies.py tests/test_evaluation.py tests/test_plots.py \
