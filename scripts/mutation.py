@@ -172,6 +172,7 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
 _SIM, _ONE = "platoon_env.sim", "platoon_env.sim_one"
+_IS = "platoon_env.initial_states"  # the samplers, moved out of sim at its first run there
 _VE = "platoon_env.vector.xǁPlatoonVectorEnvǁ"
 _BA, _PBA = "platoon_env.batch", "platoon_env.batch.xǁPlatoonBatchǁ"
 
@@ -342,14 +343,14 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         _VE, ("reset", 22), ("reset", 24), ("reset", 26), ("reset", 58), ("step", 18)),
     "`<=` for `<` where equality picks the same number (min_gap on a tie m == gap) or "
     "has probability zero (a sampled gap exactly r_i; the config refuses such a fixed "
-    "start)": (*_one(("one_step", 139)), *_sim(("_rejection_sample", 35))),
+    "start)": (*_one(("one_step", 139)), *_names(_IS, "_rejection_sample", 35)),
     "the steps k of any integer dtype (the int64 cast dropped): they enter only "
     "comparisons, np.minimum and indexing": _sim(("free_errors", 12), ("free_errors", 14)),
     "numpy's default dtype for a Python int is int64 here, for a Python bool bool":
         _one(*_each("batch_of_one", 38, 40, 50, 52, 54, 56)),
     "a sampling retry cap of 1001 instead of 1000: differs only for a draw that needs "
-    "exactly 1001 tries": _sim(("sample_initial_states", 1),
-                               ("sample_initial_states_per_platoon", 1)),
+    "exactly 1001 tries": (*_names(_IS, "sample_initial_states", 1),
+                           *_names(_IS, "sample_initial_states_per_platoon", 1)),
     "the core never truncates (sim.step's truncated is all False) and every ended row is "
     "terminated, so truncated & ~terminated, truncated | ~terminated and truncated & "
     "terminated are all False there": _in(_SB, ("_fill_terminal_infos", 3),
