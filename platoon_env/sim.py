@@ -374,7 +374,7 @@ def _scratch(model: Model, B: int, fields: bool) -> tuple[_FlatCoefficients, _Vi
         F = fields_buffer(model, B)
         F[:9] = 0.0
         cache[key] = _views(F, B, model.n_followers + 1)
-    return _coefficients(model, B), cache[key] if fields else None
+    return _coefficients(model, B, cache), cache[key] if fields else None
 
 
 class _StepOut(NamedTuple):
@@ -596,10 +596,9 @@ def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
     np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O)  # + pu u, + vu u, + au u
 
 
-def _coefficients(model: Model, B: int) -> _FlatCoefficients:
+def _coefficients(model: Model, B: int, cache: dict[Any, Any]) -> _FlatCoefficients:
     """The step coefficients of :func:`_propagate` for a block of B, with its scratch
-    (cached per thread)."""
-    cache = model.thread_cache()
+    (cached in ``cache``, the model's :meth:`~platoon_env.model.Model.thread_cache`)."""
     key = ("flat_coeffs", B)
     c: _FlatCoefficients | None = cache.get(key)
     if c is None:
