@@ -1,7 +1,7 @@
 # Two entry points, each doing its own set-up in a virtual environment (.venv):
 #   make reproduce   -- the main job on the built-in paper example (writes out/); installs
 #                       the core and the plot extra only: no torch (the shipped agent runs
-#                       in numpy, platoon_env.agent)
+#                       in numpy, platoon_env.rl.numpy_actor)
 #   make test        -- the test suite in .venv (adds torch and the rl, dev and torchrl extras), then
 #                       the core tests in .venv/floors, an environment with exactly the
 #                       declared floors (.ci/floors.py), then the RLlib/Ray, distributed
@@ -24,20 +24,20 @@ export OMP_NUM_THREADS ?= 1
 
 # The test modules that need only the core and matplotlib (no torch, no SB3): the floors
 # environment runs these.
-FLOORS_TESTS := tests/test_floors.py tests/test_config.py tests/test_dynamics.py \
-	tests/test_game.py tests/test_model.py tests/test_sim.py tests/test_sim_one.py tests/test_initial_states.py \
-	tests/test_env.py \
-	tests/test_spaces.py tests/test_batch.py tests/test_vector.py tests/test_scenarios.py \
-	tests/test_gym_env.py tests/test_nashconv.py tests/test_agent.py \
-	tests/test_policies.py tests/test_evaluation.py tests/test_plots.py \
-	tests/test_readme.py tests/test_cli.py \
-	$(wildcard tests/test_baselines_*.py) $(wildcard tests/test_collision_*.py)
+FLOORS_TESTS := tests/test_floors.py tests/core/test_config.py tests/core/test_dynamics.py \
+	tests/core/test_game.py tests/core/test_model.py tests/core/test_sim.py \
+	tests/core/test_sim_scalar.py tests/core/test_initial_states.py tests/core/test_scenarios.py \
+	tests/envs/test_parallel.py tests/envs/test_spaces.py tests/envs/test_batch.py \
+	tests/envs/test_vector.py tests/envs/test_centralized.py \
+	tests/analysis/test_nashconv.py tests/analysis/test_evaluation.py tests/rl/test_numpy_actor.py \
+	tests/zoo/test_specs.py tests/reports/test_plots.py tests/test_readme.py tests/cli/test_main.py \
+	tests/baselines
 # These match their messages in numpy 2's spelling (np.True_, "bool"; numpy 1.x: True,
 # "bool_"); tests/test_floors.py checks the same refusals in either spelling.
 FLOORS_DESELECT := \
-	tests/test_spaces.py::test_scalar_refuses_non_real_actions_naming_the_agent \
-	tests/test_env.py::test_non_real_and_misshapen_actions_are_refused \
-	tests/test_gym_env.py::test_centralized_refuses_misshapen_and_non_real_actions
+	tests/envs/test_spaces.py::test_scalar_refuses_non_real_actions_naming_the_agent \
+	tests/envs/test_parallel.py::test_non_real_and_misshapen_actions_are_refused \
+	tests/envs/test_centralized.py::test_centralized_refuses_misshapen_and_non_real_actions
 
 # core + plot extra: what the main job needs
 $(VENV)/.core: pyproject.toml
@@ -71,7 +71,7 @@ reproduce: $(VENV)/.core
 test: test-full test-floors test-ray
 
 # the frameworks that need ray's pinned gymnasium run in test-ray, not here
-RAY_TESTS := tests/frameworks/test_rllib.py tests/frameworks/test_distributed.py \
+RAY_TESTS := tests/frameworks/test_rllib.py tests/frameworks/test_ray_eval.py \
 	tests/frameworks/test_tianshou.py
 
 test-full: $(VENV)/.full

@@ -1,16 +1,16 @@
 """Game-theoretic and classical baselines for the platoon game.
 
 Every baseline is a joint policy for all followers with one interface
-(:class:`platoon_env.policy.Policy`): ``reset(env)`` (or ``reset(obs, infos)``) then
+(:class:`platoon_env.analysis.rollout.Policy`): ``reset(env)`` (or ``reset(obs, infos)``) then
 ``act(obs) -> actions``, in the env's action convention. Analytic ones also give
 ``predicted_trajectory()`` and ``predicted_pi()``. See ``docs/baselines.md``.
 Exploitability and best responses are properties of the game and live in the core:
-:mod:`platoon_env.nashconv`, :mod:`platoon_env.best_response`.
+:mod:`platoon_env.analysis.nashconv`, :mod:`platoon_env.analysis.best_response`.
 
 Example::
 
     from platoon_env import PlatoonParallelEnv, paper_example
-    from platoon_env.nashconv import nash_conv
+    from platoon_env.analysis.nashconv import nash_conv
     from baselines import make_baseline
 
     config = paper_example()

@@ -21,7 +21,7 @@ leader, in which case only homogeneous platoons (where only the y_i matter) are
 reconstructed correctly.
 
 **Imperfect information** (sensor noise, V2V delay or loss, a topology:
-``config.imperfect_information``, :mod:`platoon_env.information`). A policy reset from
+``config.imperfect_information``, :mod:`platoon_env.core.information`). A policy reset from
 such an env reads what the vehicles measured and received, never the true state: the
 state at reset and at every re-solve (the ``_cl`` variants) and at every step of a
 feedback law is :meth:`BaselinePolicy.state_from_obs` of the env's observations
@@ -47,11 +47,11 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from platoon_env import game
-from platoon_env.config import PlatoonConfig
-from platoon_env.env import PlatoonParallelEnv, agent_name
-from platoon_env.model import Model, model_of
-from platoon_env.policy import Policy
+from platoon_env.analysis.rollout import Policy
+from platoon_env.core import game
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.model import Model, model_of
+from platoon_env.envs.parallel import PlatoonParallelEnv, agent_name
 
 F64 = NDArray[np.float64]
 Obs = Mapping[str, NDArray[np.float32]]
@@ -79,7 +79,7 @@ class AnalyticPolicy(Policy, Protocol):
     def predicted_pi(
         self, effort: str | None = None, collision_avoidance: str | None = None
     ) -> dict[str, F64]:
-        """Predicted PI components per follower, as :func:`platoon_env.game.performance_index`."""
+        """Predicted PI components per follower, as :func:`platoon_env.core.game.performance_index`."""
         ...
 
 
@@ -329,7 +329,7 @@ class PlanPolicy(BaselinePolicy):
         self, effort: str | None = None, collision_avoidance: str | None = None
     ) -> dict[str, F64]:
         """Predicted PI components (N,) of the reset plan (keys as
-        :func:`platoon_env.game.performance_index`). Effort and terminal terms are the
+        :func:`platoon_env.core.game.performance_index`). Effort and terminal terms are the
         plan's own (exact under its time model); the running collision term is the
         trapezoidal rule on the predicted grid trajectory, as in the env."""
         return predicted_pi_from(self.model, self.initial_plan, effort, collision_avoidance)

@@ -25,7 +25,7 @@ The earlier default, ``"triple_pole"`` (k_p = tau lam^3, k_v = 3 tau lam^2,
 k_a = 3 tau lam - 1: a triple pole at -lam), needs k_a < 0 for tau < 1/(3 lam), and its
 string gain grows as tau shrinks (1.206 at tau = 0.5, 1.59 at 0.2, 3.06 at 0.1): on the
 paper example with tau = 0.1 it collides (min gap -17.5 m, sum of J_i 2191, against 62.5
-and no collision for the default); measured in tests/test_baselines_classical.py.
+and no collision for the default); measured in tests/baselines/test_classical.py.
 
 **CACC** (:class:`CACC`, registry name ``cacc``): the same feedback plus the
 predecessor's input received over V2V as feedforward, the classical cooperative adaptive
@@ -56,7 +56,7 @@ zero-order-hold response of one vehicle (rows p, v, a), k = (k_p, k_v, k_a) and
     Gamma_d(z) = (k^T Phi + z^{-(d+1)})
                  / (1/F + k^T Phi + h (k_p Phi_v + k_v Phi_a + (k_a / tau)(z^{-1} - Phi_a)))
 
-(:func:`cacc_gamma_discrete`; tests/test_information.py checks it against the env's
+(:func:`cacc_gamma_discrete`; tests/core/test_information.py checks it against the env's
 steady-state response to a sinusoidal leader). String stable iff |Gamma| <= 1 at every
 frequency. h = 0: at theta = 0, Gamma = 1 (disturbances pass on unattenuated); for
 theta > 0, Gamma = 1 - (1 - e^{-theta s}) Q / (K + Q) and
@@ -76,8 +76,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.base import BaselinePolicy
-from platoon_env import dynamics, game
-from platoon_env.config import PlatoonConfig
+from platoon_env.core import dynamics, game
+from platoon_env.core.config import PlatoonConfig
 
 F64 = NDArray[np.float64]
 

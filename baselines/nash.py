@@ -8,9 +8,9 @@ equilibrium vehicle 1 best-responds to the leader's known input, vehicle 2 to ve
 equilibrium, and it is unique because each best response is (for the quadratic PI) the
 unique minimiser of a strictly convex problem.
 
-**Best response** (module :mod:`platoon_env.terminal_ca`): with the predecessor's plan fixed,
+**Best response** (module :mod:`platoon_env.core.terminal_ca`): with the predecessor's plan fixed,
 vehicle i's terminal error is y_i(T) = b_i + Gamma_ii lam_i, its effort lam_i^T Gamma_ii
-lam_i, with Gamma the gramian of the remaining horizon (:mod:`platoon_env.model`) and::
+lam_i, with Gamma the gramian of the remaining horizon (:mod:`platoon_env.core.model`) and::
 
     absolute effort (int u_i^2, the paper's eq. cost):   u_i(s) = -B^T e^{(T-s)A^T} lam_i
         b_i = x_{i-1}(T) - e^{(T-t0)A_i} x_i(t0) - d_hat_i
@@ -37,7 +37,7 @@ env plays (piecewise-constant inputs, effort dt sum u_k^2), for any lags and any
 input ``config.leader_accel``. ``time_model="continuous"`` is the equilibrium of the
 continuous-time game; the env then applies its exact step averages.
 ``collision="terminal"`` solves each best response of eq. (cost-col) numerically in 3-D
-(the best of several local minima, see :func:`~platoon_env.terminal_ca.minimize_terminal_ca`):
+(the best of several local minima, see :func:`~platoon_env.core.terminal_ca.minimize_terminal_ca`):
 the exact problem that Theorem 2's estimate approximates.
 """
 
@@ -50,9 +50,9 @@ from numpy.typing import NDArray
 
 from baselines.base import PlanPolicy
 from baselines.plan import ExpPlan
-from platoon_env.config import PlatoonConfig
-from platoon_env.model import Model
-from platoon_env.terminal_ca import minimize_terminal_ca, quadratic_lambda
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.model import Model
+from platoon_env.core.terminal_ca import minimize_terminal_ca, quadratic_lambda
 
 F64 = NDArray[np.float64]
 TimeModel = Literal["continuous", "discrete"]

@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 
 from baselines.base import PlanPolicy
 from baselines.plan import ExpPlan
-from platoon_env import dynamics, game
-from platoon_env.config import PlatoonConfig
+from platoon_env.core import dynamics, game
+from platoon_env.core.config import PlatoonConfig
 
 F64 = NDArray[np.float64]
 
@@ -53,7 +53,7 @@ def _check_homogeneous(config: PlatoonConfig, who: str) -> None:
 def _risk(y: F64, dhat: F64, rhat: F64, mu: F64, eps: float) -> F64:
     """f(y_i) of eq. (func-f): 1/(mu_i |y_i + d_hat_i - r_hat_i|^2 + eps)^2, shape y[..., 0].
 
-    The same function as :func:`platoon_env.game.collision_risk`, evaluated in the
+    The same function as :func:`platoon_env.core.game.collision_risk`, evaluated in the
     order the published controllers were validated with (an einsum norm, one division):
     the two differ in the last bits, so the paper's controllers keep this one."""
     w = y + dhat - rhat

@@ -9,7 +9,7 @@ plan made at step k0 (t0 = k0 dt) stores, for every vehicle i (row 0 = the leade
 with ``lead_i`` in {0, 1} (1 when the plan adds the leader's input, as the relative-effort
 equilibria do) and ``c`` (N+1, n_g, 3) one costate-like vector per engine-lag group g.
 The env applies piecewise-constant inputs; the input a plan sends on step k is the
-exact step average (module :mod:`platoon_env.model`)::
+exact step average (module :mod:`platoon_env.core.model`)::
 
     u_i[k] = lead_i u_0[k] + (1/dt) sum_g G_g[k]^T c[i, g]
 
@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from platoon_env import dynamics, game
-from platoon_env.dynamics import gramian_batch, input_response, zoh_batch
-from platoon_env.model import Model
+from platoon_env.core import dynamics, game
+from platoon_env.core.dynamics import gramian_batch, input_response, zoh_batch
+from platoon_env.core.model import Model
 
 F64 = NDArray[np.float64]
 

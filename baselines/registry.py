@@ -36,7 +36,7 @@ from baselines.base import INFORMATION_MODES, BaselinePolicy
 from baselines.classical import CACC, LinearFeedback, ZeroInput
 from baselines.nash import ExactNash
 from baselines.paper import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
-from platoon_env.config import PlatoonConfig
+from platoon_env.core.config import PlatoonConfig
 
 Factory = Callable[..., BaselinePolicy]
 

@@ -1,12 +1,12 @@
 #!/usr/bin/env python
 """The tables and measured discrepancies of docs/baselines.md
-(``platoon_env.baselines_report``; ``--help``).
+(``platoon_env.reports.baselines_table``; ``--help``).
 
     python scripts/baselines_table.py            # paper example, dt = 0.01
     python scripts/baselines_table.py --dt 0.1   # a coarser grid
 """
 
-from platoon_env.baselines_report import main
+from platoon_env.reports.baselines_table import main
 
 if __name__ == "__main__":
     raise SystemExit(main(prog="baselines_table.py"))

@@ -1,7 +1,7 @@
 """Which controllers avoid collisions in which scenarios, at what cost, and how far each
 is from an equilibrium of the collision-avoidance game: prints the tables of
 ``docs/collision_avoidance.md`` (markdown). The logic is
-:mod:`baselines.collision.report`.
+:mod:`platoon_env.reports.collision`.
 
     .venv/bin/python scripts/collision_report.py            # everything (a few minutes)
     .venv/bin/python scripts/collision_report.py --scenarios closing_in --forms terminal
@@ -16,7 +16,7 @@ import os
 # variable must be set before numpy is imported).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from baselines.collision.report import main  # noqa: E402
+from platoon_env.reports.collision import main  # noqa: E402
 
 if __name__ == "__main__":
     raise SystemExit(main())

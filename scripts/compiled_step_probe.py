@@ -4,7 +4,7 @@ missed"), not a second core. Needs numba (``pip install numba``; not a dependenc
 
 The default config's VectorEnv step (one lag, absolute effort, terminal rewards,
 perfect information) as one numba loop over the vehicles: clip and scale the actions,
-the exact ZOH update of :func:`platoon_env.sim.step`, the 12 observation fields, the
+the exact ZOH update of :func:`platoon_env.core.sim.step`, the 12 observation fields, the
 rewards, the effort, the gaps and collision flags, ``pi`` and the joint reward. Checked
 against the package's own step (``PlatoonVectorEnv``) to 1e-12 before it is timed;
 the order of its sums is not the core's, so its last bits are not the point. Timed, per
@@ -147,7 +147,7 @@ class Probe:
 
     def core_step(self) -> None:
         """The numpy core's call of the VectorEnv step (sim.step_observe)."""
-        from platoon_env import sim
+        from platoon_env.core import sim
 
         state, u = self.core
         obs = np.empty((self.batch, self.n, sim.OBS_DIM), dtype=np.float32)

@@ -10,7 +10,7 @@ tests that execute the mutated function, stopping at the first failure. Needs
 ``pip install mutmut`` (3.x).
 
     python scripts/mutation.py                      # the core, ~70 min (2026-12-18, shared CPUs)
-    python scripts/mutation.py --modules platoon_env/game.py --worktree
+    python scripts/mutation.py --modules platoon_env/core/game.py --worktree
     python scripts/mutation.py --json mutation.json # every verdict and survivor diff
     python scripts/mutation.py --planted --worktree # the hand-planted bugs (PLANTED), ~2 min
     # after adding tests: rerun what a first run left, name the tests that now kill it
@@ -20,14 +20,14 @@ tests that execute the mutated function, stopping at the first failure. Needs
     # ... where a module's run is at a later commit than EQUIVALENT's names of it:
     python scripts/mutation.py --survivors-md MD rerun*.json --carry FIRST_RUN.json
     # a module changed since its first run: rerun that run's tree, with HEAD's killers
-    python scripts/mutation.py --modules platoon_env/sim.py --at FIRST_COMMIT ...
+    python scripts/mutation.py --modules platoon_env/core/sim.py --at FIRST_COMMIT ...
     # modules rerun whole after a change: carry the equivalent verdicts of the md before
     # (by function and mutated line) and keep its sections of the modules not rerun
     python scripts/mutation.py --survivors-md MD run*.json --carry-md OLD.md --keep-md OLD.md
 
 Two settings matter for honest verdicts:
 
-* Each test starts with ``platoon_env.model.model_of``'s cache cleared (a pytest plugin
+* Each test starts with ``platoon_env.core.model.model_of``'s cache cleared (a pytest plugin
   written into the copy): mutmut forks every mutant from a process that has run the
   whole selection once, so a cached Model would hide mutants in the code that builds it.
 * String mutations (``string.*``) are off: they only reword error messages.
@@ -54,23 +54,23 @@ ROOT = Path(__file__).resolve().parent.parent
 #: selected test that executes the mutated function, so a wider selection would run
 #: most of the suite for each surviving mutant of sim.step.
 CORE: dict[str, list[str]] = {
-    "platoon_env/dynamics.py": ["tests/test_dynamics.py", "tests/test_model.py"],
-    "platoon_env/game.py": ["tests/test_game.py", "tests/test_sim.py",
-                            "tests/test_collision_game.py", "tests/test_nashconv.py"],
-    "platoon_env/sim.py": ["tests/test_sim.py", "tests/test_sim_one.py", "tests/test_game.py",
-                           "tests/test_env.py", "tests/test_information.py"],
-    "platoon_env/sim_one.py": ["tests/test_sim_one.py", "tests/test_env.py",
-                               "tests/test_game.py", "tests/test_information.py"],
-    "platoon_env/initial_states.py": ["tests/test_initial_states.py", "tests/test_scenarios.py",
-                                      "tests/test_env.py", "tests/test_batch.py"],
-    "platoon_env/batch.py": ["tests/test_batch.py", "tests/test_vector.py",
-                             "tests/test_rl_vec_env.py", "tests/test_information.py"],
-    "platoon_env/nashconv.py": ["tests/test_nashconv.py"],
-    "platoon_env/best_response.py": ["tests/test_nashconv.py"],
-    "baselines/paper.py": ["tests/test_baselines_paper.py"],
-    "baselines/nash.py": ["tests/test_baselines_nash.py"],
-    "platoon_env/vector.py": ["tests/test_vector.py", "tests/test_information.py"],
-    "platoon_env/rl/vec_env.py": ["tests/test_rl_vec_env.py", "tests/test_information.py"],
+    "platoon_env/core/dynamics.py": ["tests/core/test_dynamics.py", "tests/core/test_model.py"],
+    "platoon_env/core/game.py": ["tests/core/test_game.py", "tests/core/test_sim.py",
+                            "tests/baselines/collision/test_collision_problem.py", "tests/analysis/test_nashconv.py"],
+    "platoon_env/core/sim.py": ["tests/core/test_sim.py", "tests/core/test_sim_scalar.py", "tests/core/test_game.py",
+                           "tests/envs/test_parallel.py", "tests/core/test_information.py"],
+    "platoon_env/core/sim_scalar.py": ["tests/core/test_sim_scalar.py", "tests/envs/test_parallel.py",
+                               "tests/core/test_game.py", "tests/core/test_information.py"],
+    "platoon_env/core/initial_states.py": ["tests/core/test_initial_states.py", "tests/core/test_scenarios.py",
+                                      "tests/envs/test_parallel.py", "tests/envs/test_batch.py"],
+    "platoon_env/envs/batch.py": ["tests/envs/test_batch.py", "tests/envs/test_vector.py",
+                             "tests/rl/test_vec_env.py", "tests/core/test_information.py"],
+    "platoon_env/analysis/nashconv.py": ["tests/analysis/test_nashconv.py"],
+    "platoon_env/analysis/best_response.py": ["tests/analysis/test_nashconv.py"],
+    "baselines/paper.py": ["tests/baselines/test_paper.py"],
+    "baselines/nash.py": ["tests/baselines/test_nash.py"],
+    "platoon_env/envs/vector.py": ["tests/envs/test_vector.py", "tests/core/test_information.py"],
+    "platoon_env/rl/vec_env.py": ["tests/rl/test_vec_env.py", "tests/core/test_information.py"],
 }
 #: Selected in every session: the tests written against the survivors of earlier runs.
 KILLERS = ["tests/test_mutation_killers.py"]
@@ -82,50 +82,50 @@ DESELECT = "not test_ppo_smoke_is_reproducible"
 #: issue 13, item 10, and the bugs its tests were meant to catch. (name, file, the line
 #: as written, the bug, what it breaks); each runs its module's test modules with -x.
 PLANTED: list[tuple[str, str, str, str, str]] = [
-    ("penalty_every_step", "platoon_env/sim.py",
+    ("penalty_every_step", "platoon_env/core/sim.py",
      "pen = cfg.collision_penalty * (in_coll & ~state.in_collision)",
      "pen = cfg.collision_penalty * in_coll",
      "the collision penalty is charged on every step in collision, not at its onset"),
-    ("risk_is_c", "platoon_env/game.py",
+    ("risk_is_c", "platoon_env/core/game.py",
      "return collision_term(y, spacing, safe, mu, epsilon) ** 2",
      "return collision_term(y, spacing, safe, mu, epsilon)",
      "game.collision_risk returns c instead of f = c^2 (Fig. 4)"),
-    ("state_absolute", "platoon_env/sim.py",
+    ("state_absolute", "platoon_env/core/sim.py",
      "per[..., 0] = x[..., 0] - x[:, :1, 0]", "per[..., 0] = x[..., 0]",
      "state() holds absolute positions, not positions relative to the leader"),
-    ("state_absolute_float", "platoon_env/sim_one.py",
+    ("state_absolute_float", "platoon_env/core/sim_scalar.py",
      "vals += (P - p0, V, A, U)", "vals += (P, V, A, U)",
      "the same in the float path (the ParallelEnv's state())"),
     ("no_leader_lag_guard", "baselines/paper.py",
      "if config.leader_tau != tau[0] and not steady_leader:", "if False:",
      "the Theorems' controllers accept a forced leader on another lag"),
-    ("relative_wrong_pi", "platoon_env/nashconv.py",
+    ("relative_wrong_pi", "platoon_env/analysis/nashconv.py",
      "self.nash_conv / self.pi_policy.sum(axis=-1)", "self.nash_conv / self.pi_br.sum(axis=-1)",
      "NashConvResult.relative divided by the best responses' PI"),
-    ("penalty_every_step_float", "platoon_env/sim_one.py",
+    ("penalty_every_step_float", "platoon_env/core/sim_scalar.py",
      "pen = [cp * (1.0 if now and not before else 0.0)", "pen = [cp * (1.0 if now else 0.0)",
      "the same in the ParallelEnv's float path (sim_one.one_step)"),
-    ("leader_input_late", "platoon_env/sim.py",
+    ("leader_input_late", "platoon_env/core/sim.py",
      "u[:, 0] = _floats(model).leader_u[min(k0, K - 1)]",
      "u[:, 0] = _floats(model).leader_u[min(k0 + 1, K - 1)]",
      "the leader applies u_0[k+1] on step k"),
-    ("leader_input_late_float", "platoon_env/sim_one.py",
+    ("leader_input_late_float", "platoon_env/core/sim_scalar.py",
      "u = [c.leader_u[min(k, K - 1)], *u_followers]",
      "u = [c.leader_u[min(k + 1, K - 1)], *u_followers]",
      "the same in the float path"),
-    ("effort_without_dt", "platoon_env/sim.py",
+    ("effort_without_dt", "platoon_env/core/sim.py",
      "np.multiply(c.neg_dt, reward, out=reward)", "np.multiply(-1.0, reward, out=reward)",
      "the effort integral misses its dt (a PI formula error)"),
-    ("running_term_one_sided", "platoon_env/sim.py",
+    ("running_term_one_sided", "platoon_env/core/sim.py",
      "run = 0.5 * dt * (c_old + c_new)", "run = dt * c_new",
      "the running collision term uses the step's end instead of the trapezoid"),
-    ("predecessor_input_own", "platoon_env/sim.py",
+    ("predecessor_input_own", "platoon_env/core/sim.py",
      "np.copyto(r[8], u_prev.reshape(-1))", "np.copyto(r[8], np.roll(u_prev.reshape(-1), -1))",
      "predecessor_input observes the vehicle's own input"),
-    ("next_step_steps_ended", "platoon_env/batch.py",
+    ("next_step_steps_ended", "platoon_env/envs/batch.py",
      "result = self.step(u, np.flatnonzero(~ended))", "result = self.step(u)",
      "next-step autoreset steps (and rewards) the platoons that ended"),
-    ("same_step_final_obs_after_reset", "platoon_env/batch.py",
+    ("same_step_final_obs_after_reset", "platoon_env/envs/batch.py",
      "final_obs = obs[rows]", "final_obs = sim.observe(self.model, self.state)[rows] * 0",
      "same-step autoreset loses the final observation"),
     ("sb3_bootstraps_at_T", "platoon_env/rl/vec_env.py",
@@ -139,14 +139,14 @@ import pytest
 
 @pytest.fixture(autouse=True)
 def _fresh_models():
-    from platoon_env import model
+    from platoon_env.core import model
 
     model.model_of.cache_clear()
     yield
 '''
 
 #: Mutants left out of the score: ``rl.vec_env.VecAgent`` (the RL agents' feature
-#: wrapper, not the VecEnv; its tests train agents, tests/test_rl_training.py).
+#: wrapper, not the VecEnv; its tests train agents, tests/rl/test_training.py).
 OUT_OF_SCOPE = re.compile("\u01c1VecAgent\u01c1")
 
 #: Mutants judged equivalent (no test can tell them from the module), by reason: the
@@ -162,8 +162,8 @@ def _names(module: str, func: str, *numbers: int) -> tuple[str, ...]:
     return tuple(f"{module}.x_{func}__mutmut_{n}" for n in numbers)
 
 
-_DYN, _NC, _BR = "platoon_env.dynamics", "platoon_env.nashconv", "platoon_env.best_response"
-_RO = "platoon_env.best_response.xǁRunningObjectiveǁ"
+_DYN, _NC, _BR = "platoon_env.core.dynamics", "platoon_env.analysis.nashconv", "platoon_env.analysis.best_response"
+_RO = "platoon_env.analysis.best_response.xǁRunningObjectiveǁ"
 _PB, _PN, _PE = "baselines.paper.xǁ_PaperBaseǁ", "baselines.paper.xǁPaperNashǁ", \
     "baselines.paper.xǁPaperEstimatedNashǁ"
 _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.paper.xǁ_TVPlanǁ"
@@ -171,10 +171,10 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
-_SIM, _ONE = "platoon_env.sim", "platoon_env.sim_one"
-_IS = "platoon_env.initial_states"  # the samplers, moved out of sim at its first run there
-_VE = "platoon_env.vector.xǁPlatoonVectorEnvǁ"
-_BA, _PBA = "platoon_env.batch", "platoon_env.batch.xǁPlatoonBatchǁ"
+_SIM, _ONE = "platoon_env.core.sim", "platoon_env.core.sim_scalar"
+_IS = "platoon_env.core.initial_states"  # the samplers, moved out of sim at its first run there
+_VE = "platoon_env.envs.vector.xǁPlatoonVectorEnvǁ"
+_BA, _PBA = "platoon_env.envs.batch", "platoon_env.envs.batch.xǁPlatoonBatchǁ"
 
 
 def _sim(*funcs_numbers: tuple[str, int]) -> tuple[str, ...]:
@@ -203,7 +203,7 @@ def _at(func: str, mutation: str) -> str:
 
 def _on(func: str, mutation: str) -> str:
     """The key (:func:`_key`) of a mutant of any module's function (its full name less
-    ``__mutmut_<n>``, e.g. ``platoon_env.vector.x__cleared``) by its changed lines."""
+    ``__mutmut_<n>``, e.g. ``platoon_env.envs.vector.x__cleared``) by its changed lines."""
     return f"{func}: {mutation}"
 
 
@@ -337,7 +337,7 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         _one(*_each("one_step", 192, 193, 195, 200, 224)),
     "_sum_in_order's two ways add in the same order (n = 4 by reduction, n = 5 column by "
     "column), and np.add.reduce's default axis is 0": tuple(
-        f"platoon_env.vector.x__sum_in_order__mutmut_{n}" for n in (6, 7, 11)),
+        f"platoon_env.envs.vector.x__sum_in_order__mutmut_{n}" for n in (6, 7, 11)),
     "reset's mask as None (which _infos reads as every platoon) or as float ones (written "
     "into _infos' bool masks: True); None written into a bool array is False": _in(
         _VE, ("reset", 22), ("reset", 24), ("reset", 26), ("reset", 58), ("step", 18)),
@@ -632,13 +632,13 @@ _LATER: dict[int, tuple[str, ...]] = {
     18: tuple(_on(f"{_VE}_infos", "- for (key, mask_key), value in zip(keys, values, "
                   "strict=True): / + for (key, mask_key), value in zip(keys, values, " + tail)
                for tail in ("strict=None):", "):", "strict=False):")),
-    21: (_on("platoon_env.vector.x__cleared", "- out[rows] = False / + out[rows] = None"),),
+    21: (_on("platoon_env.envs.vector.x__cleared", "- out[rows] = False / + out[rows] = None"),),
     7: (
         _at("_free_table",
             "- [c[:, :1, None] if model.n_groups == 1 / + [c[:, :2, None] if model.n_groups ="
             "= 1"),),
     35: (
-        *(_on("platoon_env.best_response.x_best_response",
+        *(_on("platoon_env.analysis.best_response.x_best_response",
               "- runs.append((float(res.fun), np.asarray(res.x, dtype=float), ok)) / + runs."
               f"append((float(res.fun), np.asarray(res.x, {tail}), ok))")
           for tail in ("dtype=None", "")),
@@ -797,7 +797,7 @@ def _key(name: str, diff: str) -> str:
     """A mutant by what it changes, the same at any commit where its function holds the
     mutated line: the function's part of the name and the changed lines as
     :func:`_mutation` writes them, less their comments, e.g.
-    ``platoon_env.sim.x__step: - a = b / + a = None``."""
+    ``platoon_env.core.sim.x__step: - a = b / + a = None``."""
     rows = [ln for ln in diff.splitlines()
             if ln[:1] in "-+" and not ln.startswith(("---", "+++"))]
     text = " / ".join(f"{ln[0]} {re.sub(r'  # .*$', '', ln[1:]).strip()}" for ln in rows)

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_random
-from platoon_env.scenarios import make_config
-from platoon_env.vector import PlatoonVectorEnv
+from platoon_env.core.scenarios import make_config
+from platoon_env.envs.vector import PlatoonVectorEnv
 
 N = "normalized"
 CASES: dict[str, tuple[Any, int]] = {

@@ -74,9 +74,9 @@ def test_bool_actions_are_refused_whatever_numpy_calls_them() -> None:
     import numpy as np
 
     from platoon_env import paper_example, paper_random
-    from platoon_env.env import parallel_env
-    from platoon_env.gym_env import CentralizedPlatoonEnv
-    from platoon_env.spaces import ActionMap
+    from platoon_env.envs.centralized import CentralizedPlatoonEnv
+    from platoon_env.envs.parallel import parallel_env
+    from platoon_env.envs.spaces import ActionMap
 
     m = ActionMap.of(paper_random())
     for bad in (True, np.bool_(False), np.array([True]), [True]):

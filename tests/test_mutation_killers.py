@@ -17,18 +17,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from platoon_env import (
-    PlatoonConfig,
-    PlatoonParallelEnv,
-    game,
-    initial_states,
-    paper_example,
-    paper_random,
-    sim,
-    sim_one,
-)
-from platoon_env.batch import PlatoonBatch, check_initial_states
-from platoon_env.model import model_of
+from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example, paper_random
+from platoon_env.core import game, initial_states, sim
+from platoon_env.core import sim_scalar as sim_one
+from platoon_env.core.model import model_of
+from platoon_env.envs.batch import PlatoonBatch, check_initial_states
 
 
 def _warned_at_the_caller(filename: str) -> bool:
@@ -60,7 +53,7 @@ def _at_step(state: sim.SimState, k: list[int]) -> sim.SimState:
     return state._replace(k=np.asarray(k, dtype=np.int64))
 
 
-# ---------------------------------------------------------------- platoon_env.sim
+# ---------------------------------------------------------------- platoon_env.core.sim
 def test_init_dtypes() -> None:
     """done, in_collision and collided are bool arrays (a float ``done`` broke ``~``
     on the vector env's first step), k is int64, the rest float64."""
@@ -308,7 +301,7 @@ def test_done_of_platoons_at_different_steps_without_collision_termination(ca: s
         assert alone.state.done.tolist() == [expected[b]]
 
 
-# ---------------------------------------------------------------- platoon_env.initial_states
+# ---------------------------------------------------------------- platoon_env.core.initial_states
 def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
     """A start is the config's mean plus sigma times standard normals from the
     generator (followers only); with zero noise the generator is not touched."""
@@ -325,7 +318,7 @@ def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
     np.testing.assert_array_equal(exact, np.repeat(cfg.x0[None], 3, axis=0))
 
 
-# ---------------------------------------------------------------- platoon_env.sim_one
+# ---------------------------------------------------------------- platoon_env.core.sim_scalar
 def test_the_float_path_of_one_platoon() -> None:
     """sim_one.one_step (the ParallelEnv's float path) against the batched step: a penalty
     below one, a gap exactly r, stepping past T; one_state / one_observation round
@@ -362,9 +355,9 @@ def test_the_float_path_of_one_platoon() -> None:
                                   with_state)
 
 
-# ---------------------------------------------------------------- platoon_env.game
+# ---------------------------------------------------------------- platoon_env.core.game
 def test_collision_offset_is_a_float64_copy() -> None:
-    from platoon_env import game
+    from platoon_env.core import game
 
     y = np.array([[0.1, -0.2, 0.3]], np.float32)
     z = game.collision_offset(y, 1.0 / 3.0)
@@ -374,7 +367,7 @@ def test_collision_offset_is_a_float64_copy() -> None:
     np.testing.assert_array_equal(y, np.array([[0.1, -0.2, 0.3]], np.float32))
 
 
-# ---------------------------------------------------------------- platoon_env.batch
+# ---------------------------------------------------------------- platoon_env.envs.batch
 def test_batch_step_of_some_rows_returns_the_whole_batch() -> None:
     cfg = _cfg()
     batch = PlatoonBatch(cfg, 3)
@@ -455,7 +448,7 @@ def test_imperfect_information_with_platoons_ending_apart() -> None:
     """Sensor noise, V2V delay and loss in a batch whose platoons end at different steps
     (partial steps and resets of the information state): platoon b is bit for bit the
     ParallelEnv seeded s + b, observations, rewards and the information infos."""
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     cfg = paper_random(horizon=2.0, action_scale="normalized", terminate_on_collision=True,
                        collision_avoidance="terminal", init_noise=(0.8, 1.0, 0.5),
@@ -490,9 +483,9 @@ def test_imperfect_information_with_platoons_ending_apart() -> None:
     assert partial > 0
 
 
-# ---------------------------------------------------------------- platoon_env.vector
+# ---------------------------------------------------------------- platoon_env.envs.vector
 def test_vector_env_defaults_and_bad_masks() -> None:
-    from platoon_env.vector import PlatoonVectorEnv, vector_env
+    from platoon_env.envs.vector import PlatoonVectorEnv, vector_env
 
     assert PlatoonVectorEnv().num_envs == 1 and vector_env().num_envs == 1
     env = PlatoonVectorEnv(num_envs=3)
@@ -505,7 +498,7 @@ def test_vector_env_defaults_and_bad_masks() -> None:
 def test_vector_env_seeds_its_np_random_and_warns_at_the_caller() -> None:
     from gymnasium.utils import seeding
 
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     env = PlatoonVectorEnv(num_envs=2)
     env.reset(seed=11)
@@ -517,7 +510,7 @@ def test_vector_env_seeds_its_np_random_and_warns_at_the_caller() -> None:
 
 
 def test_vector_env_subset_reset_leaves_the_other_platoons() -> None:
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     env = PlatoonVectorEnv(num_envs=3)
     env.reset(seed=2)
@@ -531,7 +524,7 @@ def test_vector_env_subset_reset_leaves_the_other_platoons() -> None:
 
 
 def test_vector_env_render() -> None:
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     cfg = paper_random(horizon=2.0, action_scale="normalized")
     env = PlatoonVectorEnv(num_envs=2, config=cfg, render_mode="rgb_array")
@@ -551,7 +544,7 @@ def test_vector_env_render() -> None:
 def test_vector_env_subset_reset_clears_only_its_platoons_clipped_flags() -> None:
     """``clipped`` is per platoon the clipped actions of its last step: a reset of some
     platoons clears theirs (none applied since) and keeps the others' (docs: the infos)."""
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     env = PlatoonVectorEnv(num_envs=3)
     env.reset(seed=2)
@@ -569,7 +562,7 @@ def test_vector_env_subset_reset_clears_only_its_platoons_clipped_flags() -> Non
 def test_vector_env_reset_infos_are_read_only_masks_included(mask: list[bool] | None) -> None:
     """Every array of the infos is read-only, the masks of a reset too (writing raises
     ValueError), and a reset's masks are its reset mask."""
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     env = PlatoonVectorEnv(num_envs=3)
     env.reset(seed=1)
@@ -582,18 +575,14 @@ def test_vector_env_reset_infos_are_read_only_masks_included(mask: list[bool] | 
             value[0] = value[0]
 
 
-def test_vector_module_gives_the_sb3_vec_env_on_demand() -> None:
-    """``from platoon_env.vector import PlatoonSB3VecEnv`` (and ``sb3_vec_env``) gives
-    platoon_env.rl.vec_env's (README); any other missing name is an AttributeError that
-    names it."""
-    pytest.importorskip("stable_baselines3")
-    import platoon_env.vector as vector
-    from platoon_env.rl import vec_env
-    from platoon_env.vector import PlatoonSB3VecEnv, sb3_vec_env
+def test_vector_module_leaves_the_sb3_vec_env_to_rl() -> None:
+    """The SB3 VecEnv is ``platoon_env.rl.vec_env``'s (README); a missing name of
+    platoon_env.envs.vector is an AttributeError that names the module and the name."""
+    import platoon_env.envs.vector as vector
 
-    assert PlatoonSB3VecEnv is vec_env.PlatoonSB3VecEnv
-    assert sb3_vec_env is vec_env.sb3_vec_env
-    with pytest.raises(AttributeError, match="platoon_env.vector.*no attribute 'no_such_name'"):
+    with pytest.raises(AttributeError, match="platoon_env.envs.vector.*no attribute 'PlatoonSB3"):
+        vector.PlatoonSB3VecEnv  # noqa: B018
+    with pytest.raises(AttributeError, match="platoon_env.envs.vector.*no attribute 'no_such_name'"):
         vector.no_such_name  # noqa: B018
 
 
@@ -682,7 +671,7 @@ def test_best_response_fields_against_the_env(effort: str, ca: str) -> None:
     """Every field of best_response, with effort and collision term overriding the
     config's: vehicle i replaying br.u[:, i] against the others' realised inputs gets
     J_i = br.pi[i] and y_i(T) = br.y_terminal[i] in the env of that game."""
-    from platoon_env.best_response import best_response
+    from platoon_env.analysis.best_response import best_response
 
     base = paper_example(dt=0.5, effort="absolute" if effort == "relative" else "relative",
                          collision_avoidance="off" if ca != "off" else "running")
@@ -719,7 +708,7 @@ def _replay_traj_step(cfg: PlatoonConfig, x: np.ndarray, u: np.ndarray) -> np.nd
 
 
 def test_best_response_shape_errors_and_an_iteration_cap() -> None:
-    from platoon_env.best_response import best_response
+    from platoon_env.analysis.best_response import best_response
 
     cfg = paper_example(dt=0.5, collision_avoidance="running")
     x0, u = np.array(cfg.x0), np.zeros((cfg.n_steps, 5))
@@ -737,9 +726,9 @@ def test_nash_conv_result_fields() -> None:
     """Every field of NashConvResult on random starts, with the PI's terms overridden,
     against rollouts and best responses computed here."""
     from baselines import ZeroInput
-    from platoon_env.best_response import best_response
-    from platoon_env.nashconv import nash_conv
-    from platoon_env.policy import FunctionPolicy, rollout
+    from platoon_env.analysis.best_response import best_response
+    from platoon_env.analysis.nashconv import nash_conv
+    from platoon_env.analysis.rollout import FunctionPolicy, rollout
 
     cfg = paper_random(dt=0.5, u_max=0.8, action_scale="absolute", collision_penalty=3.0,
                        terminate_on_collision=True)
@@ -891,7 +880,7 @@ def test_paper_controllers_reset_mid_episode(cls_name: str) -> None:
     [t_k0, T] on the env grid and matches the env there (the published trajectory at
     t_k0 and, for Theorems 1-2, at T)."""
     import baselines
-    from platoon_env import game
+    from platoon_env.core import game
 
     cfg = paper_example(dt=0.05, u_max=1e4)
     k0, K = 40, cfg.n_steps
@@ -946,7 +935,7 @@ def test_time_varying_effort_and_terminal_predictions() -> None:
     step averages), in both effort modes; the plan's effort and terminal error are the
     policy's predictions."""
     from baselines import PaperEstimatedNashTimeVarying
-    from platoon_env import game
+    from platoon_env.core import game
 
     for mode in ("absolute", "relative"):
         cfg = paper_example(dt=0.01, u_max=1e4, effort=mode)
@@ -969,7 +958,7 @@ def test_time_varying_terms_from_a_later_step() -> None:
     """terms() at k0 > 0: mu f_T is f at the free response over the remaining horizon
     T - t_k0, written out with game.collision_risk."""
     from baselines import PaperEstimatedNashTimeVarying
-    from platoon_env import game
+    from platoon_env.core import game
 
     cfg = paper_example(dt=0.1)
     pol = PaperEstimatedNashTimeVarying(cfg)

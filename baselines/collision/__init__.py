@@ -1,8 +1,8 @@
 r"""Numerical open-loop Nash equilibrium of the collision-avoidance platoon game.
 
-The game is the one the env plays (``platoon_env.sim``): piecewise-constant inputs
+The game is the one the env plays (``platoon_env.core.sim``): piecewise-constant inputs
 u_{i,k} on the grid t_k = k dt, k = 0..K-1, exact zero-order-hold dynamics
-``x_i(k+1) = Ad_i x_i(k) + Bd_i u_{i,k}`` (``platoon_env.dynamics.zoh``) and, for
+``x_i(k+1) = Ad_i x_i(k) + Bd_i u_{i,k}`` (``platoon_env.core.dynamics.zoh``) and, for
 follower i with y_i(k) = x_{i-1}(k) - x_i(k) - d_hat_i,
 
 .. math::
@@ -35,9 +35,9 @@ Modules
 ``report``        the tables of ``docs/collision_avoidance.md`` (``scripts/collision_report.py``)
 ``bench``         the solver's run time (``scripts/bench_collision_solver.py``)
 
-The value, gradient and Hessian of c live in :mod:`platoon_env.game`
+The value, gradient and Hessian of c live in :mod:`platoon_env.core.game`
 (``collision_value``, ``collision_coefficients``, ``collision_derivatives``); the ZOH
-tables in :attr:`platoon_env.model.Model.zoh_tables`. ``docs/collision_avoidance.md``
+tables in :attr:`platoon_env.core.model.Model.zoh_tables`. ``docs/collision_avoidance.md``
 has the derivations, results and API table.
 
 Example::
@@ -58,13 +58,13 @@ from baselines.collision.certificates import (
     collision_free_bound,
     constrained_best_response,
 )
-from baselines.collision.game import CollisionNashError, Effort, Mode
+from baselines.collision.controller import CollisionNash, SolutionPlan
 from baselines.collision.independent import (
     IndependentNashConv,
     best_response_lbfgs,
     independent_nash_conv,
 )
-from baselines.collision.policy import CollisionNash, SolutionPlan
+from baselines.collision.problem import CollisionNashError, Effort, Mode
 from baselines.collision.safe import SafeNashSolution, solve_safe_nash
 from baselines.collision.solve import (
     CollisionNashSolution,

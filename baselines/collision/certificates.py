@@ -21,9 +21,9 @@ import numpy as np
 import scipy.optimize
 
 from baselines.collision.convolution import ConvolutionProblem, convolution_problem
-from baselines.collision.game import F64
+from baselines.collision.problem import F64
 from baselines.collision.terminal import terminal_best_response
-from platoon_env.config import PlatoonConfig
+from platoon_env.core.config import PlatoonConfig
 
 __all__ = [
     "CollisionCertificate",

@@ -19,10 +19,10 @@ from typing import cast
 import numpy as np
 import scipy.signal
 
-from baselines.collision.game import F64, collision_weights
-from platoon_env import game
-from platoon_env.config import PlatoonConfig
-from platoon_env.model import model_of
+from baselines.collision.problem import F64, collision_weights
+from platoon_env.core import game
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.model import model_of
 
 __all__ = ["ConvolutionProblem", "convolution_problem"]
 

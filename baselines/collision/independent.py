@@ -5,7 +5,7 @@ L-BFGS-B on follower i's K inputs, with the convolution form of its PI
 and several starts. It measures how far any joint input sequence, an equilibrium of
 :func:`baselines.collision.solve.solve_collision_nash` or a controller's rollout, is
 from a Nash equilibrium of the collision-avoidance game (``scripts/collision_report.py``
-reports it beside ``platoon_env.nashconv.nash_conv``).
+reports it beside ``platoon_env.analysis.nashconv.nash_conv``).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import scipy.optimize
 
 from baselines.collision.certificates import collision_free_start
 from baselines.collision.convolution import convolution_problem
-from baselines.collision.game import F64
-from platoon_env.config import PlatoonConfig
+from baselines.collision.problem import F64
+from platoon_env.core.config import PlatoonConfig
 
 __all__ = ["IndependentNashConv", "best_response_lbfgs", "independent_nash_conv"]
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.collision.game import (
+from baselines.collision.problem import (
     F64,
     CollisionGame,
     CollisionNashError,
@@ -39,7 +39,7 @@ from baselines.collision.game import (
     integrate,
     within_tolerance,
 )
-from platoon_env import game
+from platoon_env.core import game
 
 __all__ = [
     "VehicleBatch",
@@ -112,7 +112,7 @@ def batch_cost(b: VehicleBatch, y: F64, u: F64) -> F64:
 def state_cost_derivatives(b: VehicleBatch, y: F64) -> tuple[F64, F64]:
     """q (B, K+1, 3) and Q (B, K+1, 3, 3): gradient and Hessian of the state costs
     rho_k c(y_k) (+ omega |y_K|^2 at k = K), with grad c = g z and
-    Hess c = g I + h z z^T, z = y + s (:func:`platoon_env.game.collision_coefficients`)."""
+    Hess c = g I + h z z^T, z = y + s (:func:`platoon_env.core.game.collision_coefficients`)."""
     z = game.collision_offset(y, b.shift[:, None])
     mu = b.mu[:, None]
     c = game.collision_value(z, mu, b.eps)  # (B, K+1)
@@ -154,7 +154,7 @@ def residual_and_scale(b: VehicleBatch, u: F64, q: F64) -> tuple[F64, F64, F64]:
 
     S being the size of the two terms whose difference is the gradient (the costate
     carries omega |y_K| and the mu-terms of rho_k grad c): converged when residual
-    <= tol (1 + S) (:func:`baselines.collision.game.within_tolerance`)."""
+    <= tol (1 + S) (:func:`baselines.collision.problem.within_tolerance`)."""
     effort, costate = adjoint_terms(b, u, q)
     grad = np.asarray(effort - costate)
     two_dt = 2.0 * b.dt

@@ -12,7 +12,13 @@ from numpy.typing import NDArray
 
 from baselines.collision.certificates import constrained_best_response
 from baselines.collision.convolution import convolution_problem
-from baselines.collision.game import (
+from baselines.collision.newton import (
+    batch_cost,
+    newton_best_response,
+    rollout_errors,
+    vehicle_batch,
+)
+from baselines.collision.problem import (
     F64,
     CollisionNashError,
     Effort,
@@ -22,12 +28,6 @@ from baselines.collision.game import (
     make_game,
     within_tolerance,
 )
-from baselines.collision.newton import (
-    batch_cost,
-    newton_best_response,
-    rollout_errors,
-    vehicle_batch,
-)
 from baselines.collision.solve import (
     CollisionNashSolution,
     pi_of_controls,
@@ -35,8 +35,8 @@ from baselines.collision.solve import (
     stationarity_residuals,
 )
 from baselines.collision.terminal import vehicle_terminal_response
-from platoon_env import game
-from platoon_env.config import PlatoonConfig
+from platoon_env.core import game
+from platoon_env.core.config import PlatoonConfig
 
 __all__ = ["SafeNashSolution", "solve_safe_nash"]
 

@@ -21,7 +21,7 @@ violation of the stationarity equation u_i = a_i + (1/(2dt)) (...) in control un
 Every convergence test is relative to the size of the terms the residual is formed
 from, ``residual_i <= tol (1 + S_i)`` with
 ``S_i = max_k max(|u_{i,k} - a_{i,k}|, |Bd_i . lambda_i(k+1)| / (2 dt))``
-(:func:`baselines.collision.game.within_tolerance`), so that far-apart vehicles and
+(:func:`baselines.collision.problem.within_tolerance`), so that far-apart vehicles and
 stiff weights, whose terms are large, are judged by the same relative round-off.
 """
 
@@ -34,7 +34,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from baselines.collision.certificates import collision_free_start
-from baselines.collision.game import (
+from baselines.collision.newton import (
+    batch_cost,
+    jacobi,
+    newton_best_response,
+    predecessor_batch,
+    residual_and_scale,
+    riccati,
+    rollout_errors,
+    state_cost_derivatives,
+    vehicle_batch,
+)
+from baselines.collision.problem import (
     F64,
     CollisionGame,
     CollisionNashError,
@@ -47,20 +58,9 @@ from baselines.collision.game import (
     make_game,
     within_tolerance,
 )
-from baselines.collision.newton import (
-    batch_cost,
-    jacobi,
-    newton_best_response,
-    predecessor_batch,
-    residual_and_scale,
-    riccati,
-    rollout_errors,
-    state_cost_derivatives,
-    vehicle_batch,
-)
 from baselines.collision.terminal import terminal_sweep, vehicle_terminal_response
-from platoon_env import game
-from platoon_env.config import PlatoonConfig
+from platoon_env.core import game
+from platoon_env.core.config import PlatoonConfig
 
 __all__ = [
     "CollisionNashSolution",
@@ -208,7 +208,7 @@ def solve_collision_nash(
         tol: relative tolerance of the first-order residual: vehicle i has converged
             when residual_i <= tol (1 + S_i), S_i [m/s^2] the size of the terms forming
             it (:attr:`VehicleReport.residual_scale`,
-            :func:`baselines.collision.game.within_tolerance`); the Newton iterations
+            :func:`baselines.collision.problem.within_tolerance`); the Newton iterations
             stop on the same test.
         max_iter: Newton iteration limit.
 

@@ -5,7 +5,7 @@ The package: :mod:`~platoon_env.bench.timing` (interleaved best-of-repeats),
 :mod:`~platoon_env.bench.references` (mpe2, VMAS, psutil, SB3, each imported or its
 ImportError kept), :mod:`~platoon_env.bench.steps` (the timed steps, the numpy floor, the
 RSS child), :mod:`~platoon_env.bench.speed` (targets, rows, tables, the speed suite),
-:mod:`~platoon_env.bench.nashconv`; this module re-exports their public names and wires
+:mod:`~platoon_env.bench.nashconv_speed`; this module re-exports their public names and wires
 the suites to ``platoon-env bench``.
 
 Suites (``platoon-env bench [SUITE] ...``; ``scripts/benchmark.py`` and
@@ -33,9 +33,9 @@ Suites (``platoon-env bench [SUITE] ...``; ``scripts/benchmark.py`` and
   6. (info) the SB3 VecEnv (one follower per sub-env) against the VectorEnv.
 
 * ``nashconv``: rollout, closed-form best-response and NashConv times of the baselines on
-  a long platoon, :func:`run_nashconv` (:mod:`platoon_env.bench.nashconv` imports
+  a long platoon, :func:`run_nashconv` (:mod:`platoon_env.bench.nashconv_speed` imports
   ``baselines``: a top-layer module like ``cli`` and ``report``).
-* ``rl``: the RL targets, :func:`platoon_env.rl.bench.run_rl_bench` (needs the ``rl`` extra).
+* ``rl``: the RL targets, :func:`platoon_env.bench.learning.run_rl_bench` (needs the ``rl`` extra).
 
 The references are the ``bench`` extra (``pip install 'platoon-env[bench]'``). A missing
 one turns its rows into "not measured" with the reason; ``--require mpe2,vmas`` or
@@ -47,7 +47,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from platoon_env.bench.nashconv import add_nashconv_arguments, nashconv_config, run_nashconv
+from platoon_env.bench.nashconv_speed import add_nashconv_arguments, nashconv_config, run_nashconv
 from platoon_env.bench.references import REFERENCES, Reference, load_reference
 from platoon_env.bench.speed import (
     SCALING_BATCHES,
@@ -107,18 +107,18 @@ __all__ = [
 def add_bench_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``platoon-env bench``'s options and suites on an ``argparse`` (sub)parser: the
     speed benchmark's options on ``p`` itself, and the suites ``nashconv`` and ``rl``
-    (:func:`platoon_env.rl.bench.add_rl_bench_arguments`) as sub-commands."""
+    (:func:`platoon_env.bench.learning.add_rl_bench_arguments`) as sub-commands."""
     add_speed_arguments(p)
     suites = p.add_subparsers(dest="suite", metavar="SUITE", required=False,
                               help="nashconv or rl (default: the speed benchmark)")
     add_nashconv_arguments(suites.add_parser(
         "nashconv", help="NashConv and best-response times of the baselines on a long "
         "platoon", description=run_nashconv.__doc__))
-    from platoon_env.rl.bench import add_rl_bench_arguments as add_rl_arguments  # no torch
+    from platoon_env.bench.learning import add_rl_bench_arguments as add_rl_arguments  # no torch
 
     add_rl_arguments(suites.add_parser(
         "rl", help="the RL targets: PPO training time, PI vs the exact Nash, NashConv "
-        "(needs the rl extra)", description="The RL targets (platoon_env.rl.bench)."))
+        "(needs the rl extra)", description="The RL targets (platoon_env.bench.learning)."))
     return p
 
 
@@ -129,7 +129,7 @@ def run_bench(args: argparse.Namespace) -> int:
     if suite == "nashconv":
         return run_nashconv(args)
     if suite == "rl":
-        from platoon_env.rl.bench import run_rl_bench as run_rl
+        from platoon_env.bench.learning import run_rl_bench as run_rl
 
         return int(run_rl(args))
     return run_speed(args)

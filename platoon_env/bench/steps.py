@@ -19,8 +19,8 @@ from platoon_env.bench.timing import interleaved
 # ---------------------------------------------------------------- the timed steps
 def parallel_env_step() -> Callable[[], Any]:
     """One ``PlatoonParallelEnv(paper_random())`` step with zero actions, resets included."""
-    from platoon_env.env import PlatoonParallelEnv
-    from platoon_env.scenarios import paper_random
+    from platoon_env.core.scenarios import paper_random
+    from platoon_env.envs.parallel import PlatoonParallelEnv
 
     env = PlatoonParallelEnv(paper_random())
     env.reset(seed=0)
@@ -56,9 +56,9 @@ def vector_env_step(batch: int, n: int, seed: int = 0) -> tuple[Callable[[], Any
     N = 4: ``paper_random``; otherwise the default platoon with random initial states
     (sigma_p = 0.2 m: with 0.5 m no state of N = 4096 with every gap above the safe
     distance is found; the step's cost does not depend on the draw)."""
-    from platoon_env.config import PlatoonConfig
-    from platoon_env.scenarios import paper_random
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.core.config import PlatoonConfig
+    from platoon_env.core.scenarios import paper_random
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     cfg = (
         paper_random(action_scale="normalized")
@@ -78,7 +78,7 @@ def vector_env_step(batch: int, n: int, seed: int = 0) -> tuple[Callable[[], Any
 def numpy_floor_steps(batch: int, n: int) -> dict[str, Callable[[], Any]]:
     """The bare ZOH update ``X = X @ Ad.T + U * Bd`` on (B, N+1, 3) states and
     (B, N+1) inputs, in two layouts; the faster one is the floor."""
-    from platoon_env.dynamics import zoh
+    from platoon_env.core.dynamics import zoh
 
     Ad, Bd = zoh(0.5, 0.1)
     AdT = np.ascontiguousarray(Ad.T)
@@ -106,7 +106,7 @@ def breakdown(env: Any, step: Callable[[], Any], budget: float, reps: int) -> di
     (``sim.observation`` of ready fields, on its own), interleaved: env.step - core is
     the adapter. Reads the env's engine (``env.batch.model``, ``env.batch.state``);
     raises AttributeError where an env has none."""
-    from platoon_env import sim
+    from platoon_env.core import sim
 
     model, state = env.batch.model, env.batch.state
     u0 = np.zeros(state.u_prev[:, 1:].shape)
@@ -149,7 +149,7 @@ def vmas_step(ref: Reference, batch: int) -> Callable[[], Any]:
 def _sb3_vec_env_class() -> Any:
     """The SB3 VecEnv class, wherever the package keeps it now."""
     errors = []
-    for module in ("platoon_env.rl.vec_env", "platoon_env.vector"):
+    for module in ("platoon_env.rl.vec_env", "platoon_env.envs.vector"):
         try:
             return importlib.import_module(module).PlatoonSB3VecEnv
         except (ImportError, AttributeError) as exc:
@@ -195,8 +195,7 @@ def rss_child(batch: int) -> None:
     """Build the B-platoon VectorEnv, run two full episodes (autoresets included) and
     print JSON with the RSS after imports and the peak RSS of this process [MB] (and
     psutil's current RSS at the end, where psutil is installed)."""
-    import platoon_env  # noqa: F401  (everything the env needs, imported first)
-    from platoon_env.vector import PlatoonVectorEnv
+    from platoon_env.envs.vector import PlatoonVectorEnv
 
     base, _, _ = _rss_mb()
     env = PlatoonVectorEnv(num_envs=batch)
@@ -232,7 +231,7 @@ def core_blocks(batch: int, n: int, budget: float, reps: int) -> dict[str, float
     """Milliseconds per call of the core of a VectorEnv step (``sim.step_observe`` with
     the float32 observations) of B platoons of N followers, in blocks of
     ``sim.STEP_BLOCK_VEHICLES`` vehicles (the default) and in one block, interleaved."""
-    from platoon_env import sim
+    from platoon_env.core import sim
 
     _, env = vector_env_step(batch, n)
     model, state = env.batch.model, env.batch.state

@@ -13,10 +13,10 @@ itself; importing ``platoon_env.frameworks`` imports none of them.
   ``PettingZooEnv`` on the AEC form, vectorised collection;
 * :mod:`platoon_env.frameworks.common` -- what they share (numpy only).
 
-Distributed evaluation (Ray tasks) is :mod:`platoon_env.distributed`.
+Distributed evaluation (Ray tasks) is :mod:`platoon_env.frameworks.ray_eval`.
 
 The training modules share one shape on purpose, as :mod:`platoon_env.rl.training` does
 for SB3: a config dataclass, ``train(config) -> TrainResult``, ``load_policy`` returning a
-:class:`platoon_env.policy.Policy`, ``versions()`` for the run record; the same names in
+:class:`platoon_env.analysis.rollout.Policy`, ``versions()`` for the run record; the same names in
 each module are the same interface over a different framework, not copies.
 """

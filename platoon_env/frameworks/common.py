@@ -11,8 +11,8 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper, BaseWrapper
 
-from platoon_env.config import PlatoonConfig
-from platoon_env.env import PlatoonParallelEnv
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.envs.parallel import PlatoonParallelEnv
 
 __all__ = [
     "evaluate_pi",
@@ -115,9 +115,9 @@ class SharedObservationSpace(BaseWrapper):  # type: ignore[misc]
 
 
 def evaluate_pi(policy: Any, config: PlatoonConfig, seeds: Sequence[int]) -> NDArray[np.float64]:
-    """(S, N) J_i of ``policy`` on each seed (:func:`platoon_env.policy.rollout`, the
+    """(S, N) J_i of ``policy`` on each seed (:func:`platoon_env.analysis.rollout.rollout`, the
     env's ``info["pi"]``)."""
-    from platoon_env.policy import rollout
+    from platoon_env.analysis.rollout import rollout
 
     return np.array([rollout(config, policy, int(s)).pi for s in seeds])
 
@@ -127,8 +127,8 @@ def package_versions(*modules: str) -> dict[str, str]:
     run records of every framework's training)."""
     import importlib
 
-    import platoon_env
+    from platoon_env._version import __version__
 
     out = {m: str(importlib.import_module(m).__version__) for m in modules}
-    out["platoon_env"] = platoon_env.__version__
+    out["platoon_env"] = __version__
     return out

@@ -20,7 +20,7 @@ gymnasium 1.2.2; ``bash .ci/ray.sh`` builds ``.venv-ray``). The recipe
 
 The end at T is a termination (RLlib's ``terminateds["__all__"]`` True), so GAE does
 not bootstrap from V(s_T). :class:`RLlibPolicy` turns the trained ``RLModule`` into a
-:class:`platoon_env.policy.Policy` (deterministic: the Gaussian's mean), so J_i comes
+:class:`platoon_env.analysis.rollout.Policy` (deterministic: the Gaussian's mean), so J_i comes
 from the env's ``info["pi"]`` on held-out seeds (:func:`evaluate_pi`); during training
 the env runners also report the mean J of their finished episodes
 (``env_runners/J_mean``, from ``info["pi"]`` at T).
@@ -40,15 +40,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from platoon_env.config import PlatoonConfig
-from platoon_env.env import PlatoonParallelEnv
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.scenarios import make_config
+from platoon_env.envs.parallel import PlatoonParallelEnv
 from platoon_env.frameworks.common import (
     StandardizedObservations,
     evaluate_pi,
     observation_stats,
     package_versions,
 )
-from platoon_env.scenarios import make_config
 
 __all__ = [
     "ENV_NAME",
@@ -182,7 +182,7 @@ def _node_of_runner(_runner: Any) -> str:
 
 
 class RLlibPolicy:
-    """A trained RLlib ``RLModule`` as a joint :class:`platoon_env.policy.Policy`.
+    """A trained RLlib ``RLModule`` as a joint :class:`platoon_env.analysis.rollout.Policy`.
 
     Observations are standardised as in training, the module's
     ``forward_inference`` gives the action distribution's inputs, its deterministic
@@ -279,7 +279,7 @@ def train(rc: RLlibPPOConfig, out_dir: str | Path | None = None, log: Any = None
     import torch
 
     torch.set_num_threads(1)
-    from platoon_env.distributed import init_ray
+    from platoon_env.frameworks.ray_eval import init_ray
 
     ray = init_ray(rc.address, rc.num_cpus)
     try:

@@ -33,8 +33,8 @@ from tianshou.algorithm.multiagent.marl import MultiAgentPolicy
 from tianshou.data import Batch, Collector, VectorReplayBuffer
 from tianshou.env import DummyVectorEnv, PettingZooEnv
 
-import platoon_env
-from platoon_env.config import PlatoonConfig
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.envs.parallel import env
 from platoon_env.frameworks.common import SharedObservationSpace
 
 __all__ = [
@@ -50,7 +50,7 @@ def make_env(config: PlatoonConfig | None = None, **overrides: Any) -> PettingZo
     """Tianshou's ``PettingZooEnv`` of the platoon game's AEC form (module docstring);
     ``config`` / ``overrides`` as for :func:`platoon_env.env` (without a config: the
     registered id's defaults, actions in [-1, 1])."""
-    return PettingZooEnv(SharedObservationSpace(platoon_env.env(config, **overrides)))
+    return PettingZooEnv(SharedObservationSpace(env(config, **overrides)))
 
 
 def make_vector_env(n: int, config: PlatoonConfig | None = None,

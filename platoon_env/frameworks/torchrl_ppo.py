@@ -28,9 +28,9 @@ episodes (the env's observations are in physical units). Training uses the env's
 on a scenario with a smaller actuator bound (``u_max=3`` m/s^2, actions in [-1, 1]);
 J_i is always read from the env's ``info["pi"]``.
 
-:class:`TorchRLPolicy` turns the trained actor into a :class:`platoon_env.policy.Policy`
-(deterministic: the distribution's mode), so :func:`platoon_env.policy.rollout` and
-:func:`platoon_env.evaluation.evaluate` run it like any baseline.
+:class:`TorchRLPolicy` turns the trained actor into a :class:`platoon_env.analysis.rollout.Policy`
+(deterministic: the distribution's mode), so :func:`platoon_env.analysis.rollout.rollout` and
+:func:`platoon_env.analysis.evaluation.evaluate` run it like any baseline.
 """
 
 from __future__ import annotations
@@ -59,10 +59,10 @@ from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-from platoon_env.config import PlatoonConfig
-from platoon_env.env import PlatoonParallelEnv
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.scenarios import make_config
+from platoon_env.envs.parallel import PlatoonParallelEnv
 from platoon_env.frameworks.common import evaluate_pi, observation_stats, package_versions
-from platoon_env.scenarios import make_config
 
 __all__ = [
     "GROUP",
@@ -183,7 +183,7 @@ def build_modules(
 
 
 class TorchRLPolicy:
-    """A trained TorchRL actor as a joint :class:`platoon_env.policy.Policy`.
+    """A trained TorchRL actor as a joint :class:`platoon_env.analysis.rollout.Policy`.
 
     ``act`` stacks the agents' observations in the env's agent order, runs the actor
     with ``ExplorationType.DETERMINISTIC`` (or samples with ``deterministic=False``)

@@ -5,13 +5,13 @@ cheap too (its names load on first use), so a command line can build its parser
 without torch.
 
 * :func:`train` / :class:`TrainConfig` (:mod:`platoon_env.rl.training`): PPO, SAC or TD3,
-  one actor shared by every follower, on :class:`platoon_env.vector.PlatoonSB3VecEnv`.
-* :func:`load_policy` / :class:`SB3Policy` (:mod:`platoon_env.rl.policy`): a saved agent
+  one actor shared by every follower, on :class:`platoon_env.rl.vec_env.PlatoonSB3VecEnv`.
+* :func:`load_policy` / :class:`SB3Policy` (:mod:`platoon_env.rl.sb3_policy`): a saved agent
   as a joint policy with the baselines' interface (``reset(env)``, ``act(obs)``).
 * :class:`BestResponseEnv` / :func:`train_best_response`
-  (:mod:`platoon_env.rl.best_response`): one vehicle learned, the others running a
+  (:mod:`platoon_env.rl.br_training`): one vehicle learned, the others running a
   baseline.
-* :class:`AgentSpec` (:mod:`platoon_env.rl.agent`): an agent's observation (``plain`` or
+* :class:`AgentSpec` (:mod:`platoon_env.rl.agent_spec`): an agent's observation (``plain`` or
   ``v2v``) and action (plain, or a residual on a law of :mod:`platoon_env.rl.laws`).
 * :class:`LQLawPolicy` (:mod:`platoon_env.rl.laws`): the fixed LQ laws (``lq_hold`` from
   the own observation, ``lq_v2v`` with the predecessor's plan: the exact Nash).
@@ -31,20 +31,20 @@ _EXPORTS = {
     "make_training_env": "platoon_env.rl.training",
     "make_algorithm": "platoon_env.rl.training",
     "latest_checkpoint": "platoon_env.rl.training",
-    "AgentSpec": "platoon_env.rl.agent",
-    "AgentIO": "platoon_env.rl.agent",
+    "AgentSpec": "platoon_env.rl.agent_spec",
+    "AgentIO": "platoon_env.rl.agent_spec",
     "LQLawPolicy": "platoon_env.rl.laws",
     "LQTables": "platoon_env.rl.laws",
-    "BRSpec": "platoon_env.rl.br_vec",
-    "BRLearner": "platoon_env.rl.best_response",
-    "evaluate_best_response": "platoon_env.rl.best_response",
-    "SB3Policy": "platoon_env.rl.policy",
-    "ObsNormalizer": "platoon_env.rl.policy",
-    "load_policy": "platoon_env.rl.policy",
-    "shipped_model_path": "platoon_env.rl.policy",
-    "BestResponseEnv": "platoon_env.rl.best_response",
-    "BRConfig": "platoon_env.rl.best_response",
-    "train_best_response": "platoon_env.rl.best_response",
+    "BRSpec": "platoon_env.rl.br_vec_env",
+    "BRLearner": "platoon_env.rl.br_training",
+    "evaluate_best_response": "platoon_env.rl.br_training",
+    "SB3Policy": "platoon_env.rl.sb3_policy",
+    "ObsNormalizer": "platoon_env.rl.sb3_policy",
+    "load_policy": "platoon_env.rl.sb3_policy",
+    "shipped_model_path": "platoon_env.rl.sb3_policy",
+    "BestResponseEnv": "platoon_env.rl.br_training",
+    "BRConfig": "platoon_env.rl.br_training",
+    "train_best_response": "platoon_env.rl.br_training",
     "LQPotential": "platoon_env.rl.shaping",
     "VecLQShaping": "platoon_env.rl.shaping",
 }

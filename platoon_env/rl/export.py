@@ -5,16 +5,16 @@ One command, run where the ``rl`` extra is installed, after training or retraini
     platoon-env export platoon_env/assets/ppo_paper_random.zip
 
 writes ``platoon_env/assets/ppo_paper_random.npz`` beside the zip (the format is
-:mod:`platoon_env.agent`'s: weights, activations, action space, the bundle JSON and the
+:mod:`platoon_env.rl.numpy_actor`'s: weights, activations, action space, the bundle JSON and the
 zip's SHA-256). Before writing, it checks the numpy actor against SB3's
 ``model.predict(obs, deterministic=True)`` on ``--check`` (default 10^4) observations and
 refuses to write when they differ by more than ``--tolerance`` (default 1e-6). Commit the
 ``.npz`` with the zip: a zip whose ``.npz`` was exported from another zip is *stale*, and
-:func:`platoon_env.policies.make_policy` then loads the SB3 model (needs torch) instead.
+:func:`platoon_env.zoo.specs.make_policy` then loads the SB3 model (needs torch) instead.
 
 Supported actors: PPO/A2C (``ActorCriticPolicy`` with ``MlpExtractor``), SAC and TD3
 (``MlpPolicy``), with flat (Box) observations and actions and the activations of
-:data:`platoon_env.agent.ACTIVATIONS`. Importing this module imports no torch.
+:data:`platoon_env.rl.numpy_actor.ACTIVATIONS`. Importing this module imports no torch.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from platoon_env.agent import MLPActor, export_path, file_sha256, write_export
+from platoon_env.rl.numpy_actor import MLPActor, export_path, file_sha256, write_export
 
 __all__ = [
     "ExportResult",
@@ -90,7 +90,7 @@ def _layers(modules: Any) -> list[list[Any]]:
 
 def actor_from_model(model: Any) -> MLPActor:
     """The deterministic actor of an SB3 model (module docstring) as an
-    :class:`~platoon_env.agent.MLPActor`."""
+    :class:`~platoon_env.rl.numpy_actor.MLPActor`."""
     import torch.nn as nn
     from gymnasium import spaces
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -163,7 +163,7 @@ def export_model(
     import stable_baselines3
     import torch
 
-    from platoon_env.rl.policy import load_policy
+    from platoon_env.rl.sb3_policy import load_policy
 
     src = Path(path)
     if src.suffix != ".zip":

@@ -4,7 +4,7 @@ observation. numpy only (no torch).
 
 Vehicle i's own problem, if it knew the effect P_i(k) of its predecessor's remaining
 inputs on x_{i-1}(T), is a 3-D LQ problem with a closed form on the env grid
-(:mod:`platoon_env.model`: G_i[m] = Ad_i^{K-1-m} Bd_i, W_i(k) = sum_{m>=k} G_i G_i^T)::
+(:mod:`platoon_env.core.model`: G_i[m] = Ad_i^{K-1-m} Bd_i, W_i(k) = sum_{m>=k} G_i G_i^T)::
 
     y_i(T)   = yhat_i(k) + P_i(k) - sum_{m>=k} G_i[m] u_i[m]
     e_i(k)   = (I + (omega_i/dt) W_i(k))^{-1} (yhat_i(k) + P_i(k))    planned y_i(T)
@@ -27,7 +27,7 @@ differ only in the estimate of P_i:
 
 Both are exact for the absolute effort term without collision avoidance (the stated PI
 of ``paper_random``); on other PIs they are still well-defined laws. They read the 12
-base fields of :data:`platoon_env.sim.OBS_FIELDS` by position, so observations (B, N, D)
+base fields of :data:`platoon_env.core.sim.OBS_FIELDS` by position, so observations (B, N, D)
 may carry more fields after them (an information topology's 4, D = 16), which the laws
 ignore.
 """
@@ -39,12 +39,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from platoon_env import sim
-from platoon_env.config import PlatoonConfig
-from platoon_env.model import model_of
-from platoon_env.policy import Obs
-from platoon_env.spaces import agent_name
-from platoon_env.terminal_ca import lq_value_matrix
+from platoon_env.analysis.rollout import Obs
+from platoon_env.core import sim
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.model import model_of
+from platoon_env.core.terminal_ca import lq_value_matrix
+from platoon_env.envs.spaces import agent_name
 
 __all__ = ["LAWS", "LQLawPolicy", "LQTables", "law_inputs", "lq_hold_inputs", "lq_v2v_plan"]
 
@@ -149,8 +149,8 @@ def law_inputs(law: str, tables: LQTables, obs: NDArray[Any]) -> F64:
 
 
 class LQLawPolicy:
-    """A law of this module as a joint policy (:class:`platoon_env.policy.Policy`) and a
-    batched one (:meth:`inputs_batch`, for :func:`platoon_env.policy.rollout_batch`)."""
+    """A law of this module as a joint policy (:class:`platoon_env.analysis.rollout.Policy`) and a
+    batched one (:meth:`inputs_batch`, for :func:`platoon_env.analysis.rollout.rollout_batch`)."""
 
     def __init__(self, config: PlatoonConfig, law: str = "lq_hold") -> None:
         if law not in LAWS:

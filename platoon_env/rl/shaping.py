@@ -22,7 +22,7 @@ term without collision avoidance; with other PIs it is still a valid potential, 
 less accurate estimate.)
 
 All of it is computed from the observation alone (fields of
-:data:`platoon_env.sim.OBS_FIELDS`: the free-response prediction, the time to go and
+:data:`platoon_env.core.sim.OBS_FIELDS`: the free-response prediction, the time to go and
 the predecessor's last input), plus each sub-env's vehicle index.
 """
 
@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from platoon_env.config import PlatoonConfig
+from platoon_env.core.config import PlatoonConfig
 from platoon_env.rl.laws import LQTables
 
 F64 = NDArray[np.float64]
@@ -62,7 +62,7 @@ class LQPotential:
         vehicle (M,) follower index 0..N-1 of each row. Rows at the end of the episode
         get 0. ``effect`` (M, 3): a known effect of the predecessor's remaining inputs on
         y_i(T) (a best response knows the others' strategy,
-        :mod:`platoon_env.rl.br_vec`) in place of the hold estimate H u_{i-1}; Phi is
+        :mod:`platoon_env.rl.br_vec_env`) in place of the hold estimate H u_{i-1}; Phi is
         then vehicle i's exact optimal cost-to-go."""
         obs = np.asarray(obs, dtype=np.float64)
         k = np.rint((1.0 - obs[:, 7]) * self.n_steps).astype(np.intp)

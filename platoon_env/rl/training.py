@@ -1,5 +1,5 @@
 """Training stable-baselines3 agents (PPO, SAC, TD3) with one policy shared by all
-followers, on :class:`platoon_env.vector.PlatoonSB3VecEnv` (every follower of every
+followers, on :class:`platoon_env.rl.vec_env.PlatoonSB3VecEnv` (every follower of every
 platoon is one SB3 sub-env).
 
 The environment stack, inside out::
@@ -13,13 +13,13 @@ The environment stack, inside out::
 
 where ``config'`` is the scenario with ``action_scale="normalized"``, ``u_max`` = the
 agent's ``action_bound`` and the reward mode the shaping needs, and ``spec`` the
-:class:`~platoon_env.rl.agent.AgentSpec` of the run (observation, residual law, and the
+:class:`~platoon_env.rl.agent_spec.AgentSpec` of the run (observation, residual law, and the
 scenario's information topology: D = 12, or 16 with a topology, whose 4 fields are
-inputs of the actor; :mod:`platoon_env.rl.agent`). The information options (sensor
+inputs of the actor; :mod:`platoon_env.rl.agent_spec`). The information options (sensor
 noise, V2V delay and loss, topology) are scenario fields: a scenario that sets them
 (``paper_random_realistic``, ``leader_braking_plf``) or ``scenario_overrides`` (the
 CLI's ``--set``) train under them with nothing else changed.
-Evaluation (periodic, on held-out seeds, and in :mod:`platoon_env.evaluation`) always
+Evaluation (periodic, on held-out seeds, and in :mod:`platoon_env.analysis.evaluation`) always
 uses the *unmodified* scenario and the PI J_i from the env, whatever the reward used for
 training.
 
@@ -53,14 +53,14 @@ from numpy.typing import NDArray
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
-from platoon_env.config import PlatoonConfig
-from platoon_env.policy import BatchRollout, rollout_batch
-from platoon_env.rl.agent import AgentSpec
+from platoon_env.analysis.rollout import BatchRollout, rollout_batch
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.scenarios import make_config
+from platoon_env.rl.agent_spec import AgentSpec
 from platoon_env.rl.laws import LAWS
-from platoon_env.rl.policy import ObsNormalizer, SB3Policy, algo_class, read_bundle_meta
+from platoon_env.rl.sb3_policy import ObsNormalizer, SB3Policy, algo_class, read_bundle_meta
 from platoon_env.rl.shaping import VecLQShaping
 from platoon_env.rl.vec_env import VecAgent, sb3_vec_env
-from platoon_env.scenarios import make_config
 
 F64 = NDArray[np.float64]
 #: Wraps the bare training VecEnv (see :func:`make_training_env`).
@@ -130,7 +130,7 @@ class TrainConfig:
 
     Attributes:
         algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
-        scenario: a preset name (:func:`platoon_env.scenarios.make_config`).
+        scenario: a preset name (:func:`platoon_env.core.scenarios.make_config`).
         scenario_overrides: config-field overrides of the scenario.
         total_timesteps: SB3 timesteps (one per follower and env step).
         seed: the run's seed (``PPO(seed=...)``; platoon b uses seed + b).
@@ -143,7 +143,7 @@ class TrainConfig:
             (:data:`platoon_env.rl.laws.LAWS`): u = law(obs) + residual_scale * a.
         residual_scale: the range of the learned correction [m/s^2].
         observation: ``"plain"`` (the 12 env floats) or ``"v2v"`` (plus the predecessor's
-            planned effect sent over V2V, :mod:`platoon_env.rl.agent`).
+            planned effect sent over V2V, :mod:`platoon_env.rl.agent_spec`).
         reward: ``"lq_shaped"`` (terminal-mode rewards + the LQ cost-to-go potential of
             :mod:`platoon_env.rl.shaping`), ``"shaped"`` (the env's own potential) or
             ``"terminal"``. All three have the same optimal policies.
@@ -288,7 +288,7 @@ def activation_class(name: Any) -> Any:
 def make_training_env(tc: TrainConfig, env_wrapper: EnvWrapper | None = None) -> VecNormalize:
     """The VecEnv stack of the module docstring (not yet reset); ``env_wrapper``, if
     given, wraps the bare :class:`~platoon_env.rl.vec_env.PlatoonSB3VecEnv` first (e.g.
-    :class:`platoon_env.rl.bench.VecTruncateAtHorizon` for the truncation ablation)."""
+    :class:`platoon_env.bench.learning.VecTruncateAtHorizon` for the truncation ablation)."""
     cfg = tc.training_config()
     base = sb3_vec_env(num_platoons=tc.platoons, config=cfg)
     inner: VecEnv = base if env_wrapper is None else env_wrapper(base)
@@ -348,10 +348,10 @@ def policy_from_model(model: Any, venv: VecNormalize | None, tc: TrainConfig,
 def evaluate_batched(policy: SB3Policy, config: PlatoonConfig,
                      seeds: Sequence[int]) -> BatchRollout:
     """Deterministic episodes of an agent on ``seeds``, all at once: the one batched
-    rollout, :func:`platoon_env.policy.rollout_batch`, with the agent's
-    :meth:`~platoon_env.rl.policy.SB3Policy.inputs_batch` for ``config``. Platoon b is
+    rollout, :func:`platoon_env.analysis.rollout.rollout_batch`, with the agent's
+    :meth:`~platoon_env.rl.sb3_policy.SB3Policy.inputs_batch` for ``config``. Platoon b is
     exactly the ParallelEnv reset with seed ``seeds[b]``, so the PI values equal
-    :func:`platoon_env.policy.rollout`'s up to the float32 rounding of the actions that
+    :func:`platoon_env.analysis.rollout.rollout`'s up to the float32 rounding of the actions that
     the ParallelEnv's action dict adds."""
     return rollout_batch(config, functools.partial(policy.inputs_batch, config=config), seeds)
 
@@ -487,7 +487,7 @@ def versions() -> dict[str, str]:
     import stable_baselines3
     import torch
 
-    import platoon_env
+    from platoon_env._version import __version__
 
     return {
         "python": platform.python_version(),
@@ -496,7 +496,7 @@ def versions() -> dict[str, str]:
         "stable_baselines3": stable_baselines3.__version__,
         "gymnasium": gymnasium.__version__,
         "pettingzoo": pettingzoo.__version__,
-        "platoon_env": platoon_env.__version__,
+        "platoon_env": __version__,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU(s)",
     }
 
@@ -696,7 +696,7 @@ def ship_run(run_dir: str | os.PathLike[str], dest: str | os.PathLike[str] | Non
     evaluation). Returns the zip's path."""
     import shutil
 
-    from platoon_env.rl.policy import shipped_model_path, sidecar_path
+    from platoon_env.rl.sb3_policy import shipped_model_path, sidecar_path
 
     run = Path(run_dir)
     target = Path(dest) if dest is not None else shipped_model_path()

@@ -1,12 +1,12 @@
 """The SB3 ``VecEnv`` of B platoons with one sub-env per follower (parameter sharing):
-:class:`PlatoonSB3VecEnv`, an adapter on :class:`platoon_env.batch.PlatoonBatch`.
+:class:`PlatoonSB3VecEnv`, an adapter on :class:`platoon_env.envs.batch.PlatoonBatch`.
 
 ``num_envs`` = B * N; sub-env j is follower ``j % N + 1`` of platoon ``j // N``, with the
 per-follower observation (D,) (D = 12, or 16 under an information topology:
-:func:`platoon_env.information.obs_fields`) and action (1,) of
-:class:`platoon_env.env.PlatoonParallelEnv`, so one shared policy drives every vehicle.
+:func:`platoon_env.core.information.obs_fields`) and action (1,) of
+:class:`platoon_env.envs.parallel.PlatoonParallelEnv`, so one shared policy drives every vehicle.
 Same-step autoreset, as SB3 expects (``AutoresetMode.SAME_STEP`` of
-:meth:`platoon_env.batch.PlatoonBatch.autoreset_step`): when a platoon's episode ends,
+:meth:`platoon_env.envs.batch.PlatoonBatch.autoreset_step`): when a platoon's episode ends,
 each of its vehicles reports ``done=True`` with ``info["terminal_observation"]`` (its
 last observation) and ``info["TimeLimit.truncated"]``, and the returned observation is
 the first one of the next episode.
@@ -36,11 +36,11 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn
 
-from platoon_env import information, sim
-from platoon_env.batch import PlatoonBatch
-from platoon_env.config import PlatoonConfig
-from platoon_env.rl.agent import AgentIO, AgentSpec, feature_space
-from platoon_env.spaces import ActionMap, action_space, adapter_config, observation_space
+from platoon_env.core import information, sim
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.envs.batch import PlatoonBatch
+from platoon_env.envs.spaces import ActionMap, action_space, adapter_config, observation_space
+from platoon_env.rl.agent_spec import AgentIO, AgentSpec, feature_space
 
 __all__ = ["Indices", "PlatoonSB3VecEnv", "VecAgent", "sb3_vec_env"]
 
@@ -56,7 +56,7 @@ class PlatoonSB3VecEnv(VecEnv):
     ``num_envs`` = B * N; sub-env j is follower ``j % N + 1`` of platoon ``j // N``.
     Observation ``Box((D,), float32)`` (D = :attr:`obs_dim`, 12 or 16 with a topology):
     the smallest Box holding every follower's ParallelEnv observation space
-    (``platoon_env.spaces.observation_space(config)``);
+    (``platoon_env.envs.spaces.observation_space(config)``);
     action ``Box((1,), float32)`` (in [-1, 1] by default, as CentralizedPlatoonEnv).
     Rewards (B * N,) float64 are the core's per-vehicle
     rewards, so each vehicle's undiscounted return is -J_i (terminal reward mode).
@@ -72,7 +72,7 @@ class PlatoonSB3VecEnv(VecEnv):
 
     Imperfect information (``config.imperfect_information``): every info, per-step,
     end-of-episode and ``reset_infos[j]``, also holds the ParallelEnv's information keys
-    (:data:`platoon_env.information.INFO_KEYS`: ``sensor_noise``, ``v2v_received``,
+    (:data:`platoon_env.core.information.INFO_KEYS`: ``sensor_noise``, ``v2v_received``,
     ``v2v_age``, ``v2v_lost``, ``v2v_lost_total``) of its vehicle, with the values of
     the ParallelEnv seeded s + b: at an episode end those of its last step, in
     ``reset_infos`` those of the next episode's start. With perfect information the
@@ -80,7 +80,7 @@ class PlatoonSB3VecEnv(VecEnv):
 
     Seeding: ``seed(s)`` sets ``_seeds[j] = s + j // N``, so platoon b uses
     s + b at the next ``reset()`` (what ``PPO(seed=s)`` calls), as in
-    :class:`platoon_env.vector.PlatoonVectorEnv`. ``set_options({"initial_state": x0})``
+    :class:`platoon_env.envs.vector.PlatoonVectorEnv`. ``set_options({"initial_state": x0})``
     sets the next reset's initial state (per platoon, read from its vehicles' entries,
     which must agree), checked when it is set.
 
@@ -358,7 +358,7 @@ class VecAgent(VecEnvWrapper):
     observations (D = ``information.obs_dim(config)``; the shaping potential reads
     their 12 base fields). An agent of the config's topology gets every field of the
     env's observation, the topology's 4 at their positions 12..15
-    (:func:`platoon_env.information.obs_fields`), as inputs of its actor."""
+    (:func:`platoon_env.core.information.obs_fields`), as inputs of its actor."""
 
     def __init__(self, venv: VecEnv, config: PlatoonConfig, spec: AgentSpec) -> None:
         self.io = AgentIO(spec, config)

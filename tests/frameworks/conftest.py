@@ -24,7 +24,7 @@ def local_ray() -> Iterator[Any]:
     following tests; a test that needs its own cluster shuts it down first)."""
     ray = pytest.importorskip("ray")
     if not ray.is_initialized():
-        from platoon_env.distributed import init_ray
+        from platoon_env.frameworks.ray_eval import init_ray
 
         init_ray(num_cpus=2)
     yield ray

@@ -14,8 +14,8 @@ pytest.importorskip("tianshou")
 from tianshou.algorithm.multiagent.marl import MultiAgentPolicy  # noqa: E402
 
 from platoon_env import make_config  # noqa: E402
+from platoon_env.analysis.rollout import FunctionPolicy, rollout  # noqa: E402
 from platoon_env.frameworks import tianshou_env as ts  # noqa: E402
-from platoon_env.policy import FunctionPolicy, rollout  # noqa: E402
 
 
 def test_env_spaces_and_first_observation() -> None:

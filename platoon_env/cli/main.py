@@ -1,0 +1,177 @@
+"""The ``platoon-env`` command line. Library logic lives in the package; this is glue.
+
+Every bad argument is one usage line naming it (exit status 2); Ctrl-C ends a command
+with one line on stderr and exit status 130 (no traceback).
+
+Subcommands:
+  reproduce  the main job: the paper's Section V example in the env, every controller
+             compared, a Markdown report with figures (``platoon_env.reports.reproduction``)
+  train      train an SB3 agent (``platoon_env.rl``; needs the ``rl`` extra)
+  best-response  one vehicle learns against a baseline; learned vs exact gain
+  evaluate   evaluate baselines and saved agents on seeded scenarios
+  bench      the benchmarks (``platoon_env.bench``): speed, NashConv cost, RL targets
+  export     a saved agent's actor to numpy (``<stem>.npz``; ``platoon_env.rl.export``)
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+from platoon_env.cli.args import EXIT_INTERRUPTED, non_negative_int, out_dir
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from platoon_env.reports.reproduction import reproduce
+
+    res = reproduce(args.out, n_random=args.n_random, dt=args.dt,
+                    nashconv=not args.no_nashconv, include_rl=not args.no_rl,
+                    quiet=args.quiet)
+    print(f"\nreport: {res.out / 'report.md'}")
+    for c in res.claims:
+        print(f"  [{c.verdict}] {c.claim}")
+    print(f"main job finished in {res.wall_time:.1f} s "
+          f"({res.wall_time / 60:.2f} min; target < 5 min on 2 CPU cores)")
+    from platoon_env.cli.evaluate import report_errors
+
+    for table in res.tables.values():
+        report_errors(table)
+    return 0
+
+
+def _paper_dt(text: str) -> float:
+    """argparse ``type=`` of the paper example's env step: a dt its config accepts."""
+    from platoon_env.core.scenarios import paper_example
+
+    try:
+        dt = float(text)
+        paper_example(dt=dt)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"invalid dt {text!r}: {exc}") from None
+    return dt
+
+
+def _train(args: argparse.Namespace) -> int:
+    from platoon_env.cli.train import run_train
+
+    return int(run_train(args))
+
+
+def _best_response(args: argparse.Namespace) -> int:
+    from platoon_env.cli.train import run_best_response
+
+    return int(run_best_response(args))
+
+
+def _export(args: argparse.Namespace) -> int:
+    from platoon_env.rl.export import run_export
+
+    return int(run_export(args))
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from platoon_env.cli.evaluate import run_evaluate
+
+    return int(run_evaluate(args))
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from platoon_env.bench import run_bench
+
+    return int(run_bench(args))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="platoon-env",
+        description="Jond's predecessor-following platoon differential game as a "
+                    "multi-agent RL environment: reproduce the paper, train, evaluate, "
+                    "benchmark.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser(
+        "reproduce", help="the main job: reproduce the paper's Section V example and "
+        "compare every controller (writes OUT/report.md, figures, tables)",
+        description="Reproduce the paper's Section V example in the env (Fig. 2, 3, 4 "
+                    "with the published formulas' curves over the integrated ones), "
+                    "compare every baseline and the shipped RL agent on it and on seeded "
+                    "random scenarios, and write a Markdown report of which claims the env "
+                    "confirms.")
+    r.add_argument("--out", default="out", type=out_dir,
+                   help="output folder (default: out); written atomically: the report and "
+                        "its figures and tables appear together at the end, or not at all")
+    r.add_argument("--n-random", type=non_negative_int, default=20,
+                   help="seeded random scenarios around the paper example (default: 20)")
+    r.add_argument("--dt", type=_paper_dt, default=0.01,
+                   help="env step of the paper example [s] (default: 0.01)")
+    r.add_argument("--no-nashconv", action="store_true", help="skip NashConv columns")
+    r.add_argument("--no-rl", action="store_true", help="leave the shipped RL agent out")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=_reproduce)
+
+    from platoon_env.cli.train import add_train_arguments  # imports no torch
+
+    t = sub.add_parser("train", help="train an SB3 agent (PPO/SAC/TD3), one policy shared "
+                       "by all followers (needs the rl extra)")
+    add_train_arguments(t)
+    t.set_defaults(func=_train)
+
+    from platoon_env.cli.train import add_best_response_arguments  # imports no torch
+
+    br = sub.add_parser("best-response", help="train a best response (one vehicle learns, "
+                        "the others run a baseline) and print its gain next to the exact "
+                        "one (needs the rl extra)")
+    add_best_response_arguments(br)
+    br.set_defaults(func=_best_response)
+
+    from platoon_env.cli.evaluate import add_evaluate_arguments
+
+    e = sub.add_parser("evaluate", help="evaluate baselines and saved agents on seeded "
+                       "scenarios (Markdown/CSV/JSON tables, PNG plots)")
+    add_evaluate_arguments(e)
+    e.set_defaults(func=_evaluate)
+
+    from platoon_env.rl.export import add_export_arguments  # imports no torch
+
+    x = sub.add_parser("export", help="export a saved agent's actor to numpy (<stem>.npz "
+                       "beside <stem>.zip) so that reproduce and evaluate run it without "
+                       "torch (needs the rl extra)",
+                       description="Write <stem>.npz beside a saved agent <stem>.zip: its "
+                       "actor's weights, normalisation and action convention for "
+                       "platoon_env.rl.numpy_actor (numpy only), checked against SB3's predict.")
+    add_export_arguments(x)
+    x.set_defaults(func=_export)
+
+    from platoon_env.bench import add_bench_arguments  # imports no torch
+
+    b = sub.add_parser("bench", help="benchmarks: speed against MPE, VMAS and the numpy "
+                       "floor (default; e.g. --quick), or the suites nashconv, rl",
+                       description="Speed of the envs next to reference envs measured in "
+                       "the same run, with targets (default suite), the NashConv "
+                       "evaluator's cost (nashconv) or the RL targets (rl).")
+    add_bench_arguments(b)
+    b.set_defaults(func=_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one subcommand; returns its exit status (a bad argument raises
+    ``SystemExit(2)``, Ctrl-C ``SystemExit(130)`` after one line on stderr)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        rc = int(args.func(args))
+    except KeyboardInterrupt:
+        print(f"platoon-env {args.command}: interrupted", file=sys.stderr)
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    print(f"[platoon-env {args.command}] done in {time.perf_counter() - t0:.1f} s",
+          file=sys.stderr)
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

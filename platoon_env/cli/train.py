@@ -1,0 +1,303 @@
+"""Command-line glue for training and best responses (``scripts/train.py``,
+``platoon-env train``, ``platoon-env best-response``).
+
+Importing this module does not import torch or stable-baselines3; the handlers do. Use
+:func:`add_train_arguments` / :func:`add_best_response_arguments` on any ``argparse``
+(sub)parser and :func:`run_train` / :func:`run_best_response` as their handlers. A bad
+value is a one-line usage error naming the argument (exit 2); Ctrl-C during training
+saves a checkpoint and ends with one line on stderr and exit 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from platoon_env.cli.args import (
+    EXIT_INTERRUPTED,
+    non_negative_int,
+    out_dir,
+    parse_seeds,
+    seeds_arg,
+)
+
+__all__ = [
+    "add_best_response_arguments",
+    "add_train_arguments",
+    "config_from_args",
+    "parse_seeds",
+    "run_best_response",
+    "run_train",
+    "train_main",
+]
+
+LAW_CHOICES = ("lq_hold", "lq_v2v", "none")
+
+
+def _kv(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        parsed: Any = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return key.strip(), parsed
+
+
+def positive_int(text: str) -> int:
+    """argparse ``type=`` of an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse ``type=`` of a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The training options (defaults: the shipped settings)."""
+    p.add_argument("--algo", choices=("ppo", "sac", "td3"), default=None,
+                   help="algorithm (default: ppo)")
+    p.add_argument("--scenario", default=None,
+                   help="scenario preset, see platoon_env.core.scenarios.make_config "
+                        "(default: paper_random; with imperfect information: "
+                        "paper_random_realistic, leader_braking_realistic, "
+                        "leader_braking_plf)")
+    p.add_argument("--set", dest="scenario_overrides", type=_kv, action="append", default=[],
+                   metavar="FIELD=VALUE",
+                   help="override a scenario config field (JSON value), repeatable, e.g. "
+                        "--set effort='\"relative\"'; the information options too: "
+                        "--set v2v_delay=1 --set packet_loss=0.1 --set "
+                        "'sensor_noise=[0.1,0.1,0.2]' --set topology=two_predecessor "
+                        "(docs/information.md)")
+    p.add_argument("--steps", dest="total_timesteps", type=positive_int, default=None,
+                   help="total SB3 timesteps, one per follower and env step "
+                        "(default: the shipped setting)")
+    p.add_argument("--seed", type=int, default=None, help="run seed (default: 0)")
+    p.add_argument("--platoons", dest="n_platoons", type=positive_int, default=None,
+                   help="platoons in the vector env; sub-envs = platoons x followers "
+                        "(default: 32 for PPO, 8 for SAC/TD3)")
+    p.add_argument("--action-bound", type=positive_float, default=None,
+                   help="the agent's actuator bound [m/s^2] (default: 3)")
+    p.add_argument("--residual", choices=LAW_CHOICES, default=None,
+                   help="the fixed law the actor corrects, u = law + scale a "
+                        "(platoon_env.rl.laws; default: lq_hold), or none: plain PPO, "
+                        "u = bound a")
+    p.add_argument("--residual-scale", type=positive_float, default=None,
+                   help="range of the learned correction [m/s^2] (default: 0.5)")
+    p.add_argument("--observation", choices=("plain", "v2v"), default=None,
+                   help="plain: the env floats (default; 12, or 16 under an information "
+                        "topology); v2v: plus the predecessor's "
+                        "planned effect on y_i(T), sent over V2V (platoon_env.rl.agent_spec)")
+    p.add_argument("--reward", choices=("lq_shaped", "shaped", "terminal"), default=None,
+                   help="training reward: terminal-mode rewards plus the LQ cost-to-go "
+                        "potential (lq_shaped, default), the env's shaped mode, or terminal")
+    p.add_argument("--hp", dest="hyperparams", type=_kv, action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="algorithm hyper-parameter (JSON value), repeatable, e.g. --hp "
+                        "n_epochs=5 --hp learning_rate=3e-4")
+    p.add_argument("--policy-kw", dest="policy_kwargs", type=_kv, action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="policy keyword (JSON value), e.g. --policy-kw 'net_arch=[128,128]'")
+    p.add_argument("--lr-schedule", choices=("linear", "constant"), default=None,
+                   help="learning-rate schedule (default: linear to 0)")
+    p.add_argument("--eval-freq", type=non_negative_int, default=None,
+                   help="timesteps between evaluations on held-out seeds (0: only at the "
+                        "end)")
+    p.add_argument("--eval-seeds", type=seeds_arg, default=None,
+                   help="held-out evaluation seeds, 'A:B' (range) or 'a,b,c' "
+                        "(default: 20000:20020)")
+    p.add_argument("--checkpoint-freq", type=non_negative_int, default=None,
+                   help="timesteps between checkpoints (0: none)")
+    p.add_argument("--threads", dest="torch_threads", type=positive_int, default=None,
+                   help="torch threads (default: 1)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="JSON file of training settings (TrainConfig fields, or a run's "
+                        "train_config.json); command-line options override it")
+    p.add_argument("--resume", type=Path, default=None,
+                   help="continue a run to --steps in total: a run directory (its newest "
+                        "checkpoint, e.g. after Ctrl-C) or a checkpoint .zip (with its "
+                        ".vecnormalize.pkl); its train_config.json is the default config "
+                        "and its directory the default --out")
+    p.add_argument("--out", type=out_dir, default=None,
+                   help="run directory (default: runs/ppo, or the resumed run's)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _run_dir_of(resume: Path) -> Path:
+    if resume.is_dir():
+        return resume
+    return resume.parent.parent if resume.parent.name == "checkpoints" else resume.parent
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`~platoon_env.rl.training.TrainConfig` the options describe."""
+    from platoon_env.rl.training import TrainConfig
+
+    base: dict[str, Any] = {}
+    source = args.config
+    if source is None and args.resume is not None:
+        run_dir = _run_dir_of(args.resume)
+        cand = run_dir / "train_config.json"
+        if cand.exists():
+            source = cand
+    if source is not None:
+        d = json.loads(Path(source).read_text())
+        base = dict(d.get("train_config", d))
+    for key in ("algo", "scenario", "total_timesteps", "seed", "n_platoons", "action_bound",
+                "residual_scale", "observation", "reward", "lr_schedule", "eval_freq",
+                "checkpoint_freq", "torch_threads"):
+        v = getattr(args, key)
+        if v is not None:
+            base[key] = v
+    if args.residual is not None:
+        base["residual"] = None if args.residual == "none" else args.residual
+    if args.eval_seeds is not None:
+        base["eval_seeds"] = list(args.eval_seeds)
+    for key in ("scenario_overrides", "hyperparams", "policy_kwargs"):
+        items = dict(getattr(args, key))
+        if items:
+            merged = dict(base.get(key, {}))
+            merged.update(items)
+            base[key] = merged
+    return TrainConfig.from_dict(base)
+
+
+def out_of(args: argparse.Namespace) -> Path:
+    """The run directory: ``--out``, else the resumed run's, else ``runs/ppo``."""
+    if args.out is not None:
+        return Path(args.out)
+    if args.resume is not None:
+        return _run_dir_of(args.resume)
+    return Path("runs/ppo")
+
+
+def _interrupted(prog: str, out: Path) -> SystemExit:
+    print(f"{prog}: interrupted; checkpoint saved in {out / 'checkpoints'}, continue with "
+          f"--resume {out}", file=sys.stderr)
+    return SystemExit(EXIT_INTERRUPTED)
+
+
+def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
+    """Handler of :func:`add_train_arguments` (Ctrl-C: ``SystemExit(130)`` after one
+    line on stderr)."""
+    from platoon_env.rl.training import train
+
+    try:
+        tc = config_from_args(args)
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    out = out_of(args)
+    command = " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]])
+    try:
+        train(tc, out, resume=args.resume, progress_bar=not args.no_progress,
+              command=command)
+    except KeyboardInterrupt:
+        raise _interrupted(prog, out) from None
+    except FileNotFoundError as exc:
+        if args.resume is None:
+            raise
+        print(f"{prog}: error: argument --resume: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return 0
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="train.py",
+        description="Train an SB3 agent (one policy shared by all followers) on a platoon "
+                    "scenario; writes model.zip + model.json, checkpoints, TensorBoard logs "
+                    "and the run's config into --out.",
+    )
+    add_train_arguments(p)
+    return run_train(p.parse_args(argv), prog="train.py")
+
+
+# ---------------------------------------------------------------------- best response
+def add_best_response_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Options of the best-response command (defaults: the documented experiment)."""
+    p.add_argument("--baseline", dest="baselines", action="append", default=None,
+                   metavar="NAME",
+                   help="the others' controller, repeatable (default: paper_nash and "
+                        "nash_discrete)")
+    p.add_argument("--vehicle", type=positive_int, default=4, help="the learner (default 4)")
+    p.add_argument("--scenario", default="paper_random", help="scenario (default paper_random)")
+    p.add_argument("--steps", type=positive_int, default=None,
+                   help="PPO timesteps per baseline (default: the BRConfig setting)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--seeds", type=seeds_arg, default=None,
+                   help="evaluation seeds (default 10000:10100)")
+    p.add_argument("--observation", choices=("plain", "baseline", "strategy"), default=None,
+                   help="the learner's observation (platoon_env.rl.br_vec_env; default: "
+                        "strategy)")
+    p.add_argument("--residual-scale", type=positive_float, default=None,
+                   help="range of the deviation from the baseline's own action [m/s^2] "
+                        "(default 0.5)")
+    p.add_argument("--plain", action="store_true",
+                   help="no residual: the learner's action is its whole input")
+    p.add_argument("--pool", type=positive_int, default=None,
+                   help="training initial states (default 2048)")
+    p.add_argument("--out", type=out_dir, default=Path("runs/best_response"),
+                   help="output folder (default runs/best_response)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def run_best_response(args: argparse.Namespace,
+                      prog: str = "platoon-env best-response") -> int:
+    """Handler of :func:`add_best_response_arguments`: trains one best response per
+    baseline and prints the learned gain next to the exact one."""
+    from platoon_env.rl.br_training import BRConfig, format_br_result, train_best_response
+    from platoon_env.zoo import as_factory
+
+    kw: dict[str, Any] = {"vehicle": args.vehicle, "scenario": args.scenario,
+                          "seed": args.seed}
+    if args.steps is not None:
+        kw["total_timesteps"] = args.steps
+    if args.seeds is not None:
+        kw["eval_seeds"] = args.seeds
+    if args.observation is not None:
+        kw["observation"] = args.observation
+    if args.plain:
+        kw["residual_scale"] = None
+    elif args.residual_scale is not None:
+        kw["residual_scale"] = args.residual_scale
+    if args.pool is not None:
+        kw["pool_size"] = args.pool
+    results = []
+    try:
+        for baseline in args.baselines or ["paper_nash", "nash_discrete"]:
+            bc = BRConfig(baseline=baseline, **kw)
+            results.append(train_best_response(bc, args.out, baseline=as_factory(baseline),
+                                               verbose=False,
+                                               progress_bar=not args.no_progress))
+            print(format_br_result(results[-1]), flush=True)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    (Path(args.out) / "best_response.json").write_text(json.dumps(
+        [{k: v for k, v in r.items() if k != "per_seed"} for r in results], indent=1))
+    return 0

@@ -1,0 +1,24 @@
+"""Names -> policies: baseline names, the shipped agent and saved models, resolved for
+the layers below, which take policies (:mod:`platoon_env.zoo.specs`)."""
+
+from platoon_env.zoo.specs import (
+    SHIPPED_POLICY,
+    SpecFactory,
+    as_factory,
+    default_policies,
+    evaluate,
+    is_model_path,
+    make_policy,
+    spec_label,
+)
+
+__all__ = [
+    "SHIPPED_POLICY",
+    "SpecFactory",
+    "as_factory",
+    "default_policies",
+    "evaluate",
+    "is_model_path",
+    "make_policy",
+    "spec_label",
+]
