@@ -29,7 +29,8 @@ FLOORS_TESTS := tests/test_floors.py tests/core/test_config.py tests/core/test_d
 	tests/core/test_sim_scalar.py tests/core/test_initial_states.py tests/core/test_scenarios.py \
 	tests/envs/test_parallel.py tests/envs/test_spaces.py tests/envs/test_batch.py \
 	tests/envs/test_vector.py tests/envs/test_centralized.py \
-	tests/analysis/test_nashconv.py tests/analysis/test_evaluation.py tests/rl/test_numpy_actor.py \
+	tests/analysis/test_nashconv.py tests/analysis/test_best_response.py \
+	tests/analysis/test_evaluation.py tests/rl/test_numpy_actor.py \
 	tests/zoo/test_specs.py tests/reports/test_plots.py tests/test_readme.py tests/cli/test_main.py \
 	tests/baselines
 # These match their messages in numpy 2's spelling (np.True_, "bool"; numpy 1.x: True,

@@ -329,3 +329,66 @@ def test_no_seeds_is_an_error_naming_seeds() -> None:
     with pytest.raises(ValueError, match="seeds"):
         cfg = paper_example()
         nash_conv(cfg, ZeroInput(cfg), seeds=())
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.analysis.nashconv that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def test_nash_conv_result_fields() -> None:
+    """Every field of NashConvResult on random starts, with the PI's terms overridden,
+    against rollouts and best responses computed here."""
+    from baselines import ZeroInput
+    from platoon_env.analysis.best_response import best_response
+    from platoon_env.analysis.nashconv import nash_conv
+    from platoon_env.analysis.rollout import FunctionPolicy, rollout
+
+    cfg = paper_random(dt=0.5, u_max=0.8, action_scale="absolute", collision_penalty=3.0,
+                       terminate_on_collision=True)
+    game = cfg.replace(effort="relative", collision_avoidance="terminal",
+                       collision_penalty=0.0, terminate_on_collision=False)
+
+    def act(obs: Any) -> Any:  # vehicle 2 saturates (clipped), the others do not
+        return {a: np.array([5.0 if a == "vehicle_2" else 0.0], np.float32) for a in obs}
+
+    pol = FunctionPolicy(act, name="saturating")
+    seeds = (0, 3)
+    res = nash_conv(cfg, pol, seeds, effort="relative", collision_avoidance="terminal",
+                    keep_rollouts=True)
+    assert (res.policy, res.effort, res.collision_avoidance) == ("saturating", "relative",
+                                                                 "terminal")
+    assert res.seeds == seeds and res.numerical
+    assert res.method == "Newton (exact 3-D reduction)"
+    assert len(res.rollouts) == 2
+    for s, seed in enumerate(seeds):
+        r = rollout(game, pol, seed)
+        np.testing.assert_array_equal(res.rollouts[s].x, r.x)
+        np.testing.assert_array_equal(res.pi_policy[s], r.pi)
+        br = best_response(game, r.x[0], r.u)
+        np.testing.assert_array_equal(res.pi_br[s], br.pi)
+        np.testing.assert_array_equal(res.converged[s], br.converged)
+        np.testing.assert_array_equal(res.br_max_abs_u[s], np.abs(br.u).max(axis=0))
+        np.testing.assert_array_equal(res.policy_clipped[s], r.clipped.any(axis=0))
+    assert res.policy_clipped.tolist() == [[False, True, False, False]] * 2
+    assert not np.array_equal(res.rollouts[0].x[0], res.rollouts[1].x[0])  # own seeds
+    assert "(numerical, " in res.summary()
+    plain = nash_conv(paper_example(dt=0.5), ZeroInput(paper_example(dt=0.5)))
+    assert plain.rollouts == () and not plain.numerical and "(exact, " in plain.summary()
+    assert plain.method == "closed-form LQ" and plain.converged.dtype == np.bool_
+
+    class Nameless:
+        def reset(self, env: Any) -> None:
+            pass
+
+        def act(self, obs: Any) -> Any:
+            return {a: np.zeros(1, np.float32) for a in obs}
+
+    import time
+
+    t0 = time.perf_counter()
+    nameless = nash_conv(paper_example(dt=0.5), Nameless())
+    elapsed = time.perf_counter() - t0
+    assert nameless.policy == "Nameless"
+    assert 0.0 <= nameless.seconds <= elapsed  # the reported duration is the call's

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from baselines import ContinuousNash, DiscreteNash, ExactNash, PaperNash
-from platoon_env import PlatoonParallelEnv, paper_example
+from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example
 from platoon_env.analysis.nashconv import nash_conv
 from platoon_env.core import dynamics, game
+from platoon_env.core.model import model_of
 from tests.baselines.helpers import plain_loop, random_config
 
 EFFORTS = ("absolute", "relative")
@@ -219,3 +222,101 @@ def test_terminal_ca_nash_random(seed: int, effort: str) -> None:
     res = nash_conv(cfg, pol)
     assert res.numerical and res.converged.all()
     assert abs(res.mean) < 1e-8 * max(1.0, res.pi_policy.sum())
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of baselines.nash that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def _run_policy(cfg: PlatoonConfig, pol: Any, k0: int = 0) -> np.ndarray:
+    """States (K - k0 + 1, N+1, 3) of an episode whose first k0 steps have zero inputs
+    and whose policy is reset at step k0."""
+    env = PlatoonParallelEnv(cfg)
+    obs, _ = env.reset(seed=0)
+    for _ in range(k0):
+        obs, *_ = env.step({a: np.zeros(1) for a in env.agents})
+    pol.reset(env)
+    xs = [env.sim_state.x[0].copy()]
+    while env.agents:
+        obs, *_ = env.step(pol.act(obs))
+        xs.append(env.sim_state.x[0].copy())
+    return np.array(xs)
+
+
+def test_exact_nash_knows_the_leader_by_default() -> None:
+    """A braking leader: the default plan uses config.leader_accel (so its prediction is
+    what the env does), know_leader=False plans for u_0 = 0 and is wrong by the
+    leader's free motion."""
+    from baselines import DiscreteNash, ExactNash
+
+    cfg = paper_example(dt=0.1, leader_accel=[-1.0] * 30 + [0.0] * 70)
+    knows = DiscreteNash(cfg, precise=True)
+    blind = DiscreteNash(cfg, know_leader=False, precise=True)
+    x_knows, x_blind = _run_policy(cfg, knows), _run_policy(cfg, blind)
+    np.testing.assert_allclose(knows.predicted_trajectory(), x_knows, rtol=0, atol=1e-8)
+    leader_free = cfg.x0[0, 0] + cfg.x0[0, 1] * cfg.horizon  # where u_0 = 0 would put it
+    assert blind.predicted_trajectory()[-1, 0, 0] == pytest.approx(leader_free, abs=1e-9)
+    assert x_blind[-1, 0, 0] < leader_free - 10.0  # the leader did brake
+    assert ExactNash(cfg).know_leader
+
+
+def test_solve_open_loop_nash_returns_its_terminal_errors() -> None:
+    """The second return value is the plan's y_i(T); by default the plan knows the
+    leader's input."""
+    from baselines import solve_open_loop_nash
+
+    cfg = paper_example(dt=0.1, leader_accel=[-1.0] * 30 + [0.0] * 70)
+    model = model_of(cfg)
+    x0 = np.array(cfg.x0)
+    for collision in ("off", "terminal"):
+        plan, yT = solve_open_loop_nash(model, x0, 0, effort="absolute",
+                                        time_model="discrete", collision=collision)
+        np.testing.assert_allclose(yT, plan.terminal_error(), rtol=1e-9, atol=1e-9)
+    knows, _ = solve_open_loop_nash(model, x0, 0, effort="absolute", time_model="discrete",
+                                    know_leader=True)
+    blind, _ = solve_open_loop_nash(model, x0, 0, effort="absolute", time_model="discrete",
+                                    know_leader=False)
+    default, _ = solve_open_loop_nash(model, x0, 0, effort="absolute", time_model="discrete")
+    np.testing.assert_array_equal(default.trajectory(), knows.trajectory())
+    assert not np.allclose(blind.trajectory(), knows.trajectory())
+
+
+def test_terminal_ca_closed_loop_warm_starts_find_the_equilibrium() -> None:
+    """With collision="terminal" a re-solve starts from the previous plan's terminal
+    errors (no full multi-start): it finds the equilibrium the full search finds."""
+    from baselines import ExactNash, solve_open_loop_nash
+
+    cfg = paper_example(dt=0.1, collision_avoidance="terminal")
+    pol = ExactNash(cfg, collision="terminal", resolve_every=20, precise=True)
+    env = PlatoonParallelEnv(cfg)
+    obs, _ = env.reset(seed=0)
+    pol.reset(env)
+    checked = 0
+    while env.agents:
+        obs, *_ = env.step(pol.act(obs))
+        k = int(env.sim_state.k[0])
+        if k % 20 == 0 and k < cfg.n_steps:
+            x = np.array(env.sim_state.x[0])
+            pol.act(obs)  # re-solves at k (warm)
+            full, _ = solve_open_loop_nash(model_of(cfg), x, k, effort="absolute",
+                                           time_model="discrete", collision="terminal")
+            np.testing.assert_allclose(pol.plan.terminal_error(), full.terminal_error(),
+                                       rtol=1e-7, atol=1e-9)
+            checked += 1
+            obs, *_ = env.step(pol.act(obs))
+    assert checked == 4
+
+
+def test_exact_nash_arguments_and_names() -> None:
+    from baselines import ContinuousNash, DiscreteNash, ExactNash
+
+    cfg = paper_example(dt=0.1)
+    for kw, field in (({"effort": "both"}, "effort"), ({"time_model": "exact"}, "time_model"),
+                      ({"collision": "running"}, "collision")):
+        with pytest.raises(ValueError, match=rf"{field} must be one of .* got '"):
+            ExactNash(cfg, **kw)
+    assert ExactNash(cfg, collision="terminal").name == "nash_discrete_absolute_terminal_ca"
+    assert ContinuousNash(cfg, effort="relative").name == "nash_continuous_relative"
+    assert DiscreteNash(cfg).time_model == "discrete" and not DiscreteNash(cfg).precise

@@ -14,6 +14,8 @@ from baselines import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNa
 from platoon_env import PlatoonParallelEnv, paper_example
 from platoon_env.core import dynamics, game
 from tests.baselines.helpers import plain_loop, random_config
+from tests.baselines.test_nash import _run_policy
+from tests.core.test_sim import _expA
 
 CLOSED_FORM = (PaperNash, PaperEstimatedNash)
 
@@ -278,3 +280,123 @@ def test_time_varying_step_averages_default_to_four_gauss_legendre_nodes() -> No
         tables.append(pol.predicted_inputs())
     np.testing.assert_array_equal(tables[0], tables[1])
     assert np.abs(tables[0] - tables[2]).max() > 1e-7
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of baselines.paper that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+@pytest.mark.parametrize("cls_name", ["PaperNash", "PaperEstimatedNash",
+                                      "PaperEstimatedNashTimeVarying"])
+def test_paper_controllers_reset_mid_episode(cls_name: str) -> None:
+    """Reset at k0 = 40 of 200 (t = 2 s after zero inputs): every prediction covers
+    [t_k0, T] on the env grid and matches the env there (the published trajectory at
+    t_k0 and, for Theorems 1-2, at T)."""
+    import baselines
+    from platoon_env.core import game
+
+    cfg = paper_example(dt=0.05, u_max=1e4)
+    k0, K = 40, cfg.n_steps
+    pol = getattr(baselines, cls_name)(cfg, precise=True)
+    x = _run_policy(cfg, pol, k0)
+    y = game.errors(x, cfg.spacing)
+    scale = float(np.abs(y).max())
+    np.testing.assert_allclose(pol.grid_offsets(), cfg.dt * np.arange(K - k0 + 1),
+                               rtol=1e-15)
+    cor = pol.corrected_error_trajectory()
+    assert cor.shape == y.shape
+    assert np.abs(cor - y).max() < 1e-2 * scale
+    assert np.abs(pol.predicted_trajectory() - x).max() < 1e-2 * scale
+    if cls_name != "PaperEstimatedNashTimeVarying":
+        assert np.abs(pol.predicted_terminal_error() - y[-1]).max() < 1e-2 * scale
+    pub = pol.published_error_trajectory()
+    assert pub.shape == y.shape
+    np.testing.assert_allclose(pub[0], y[0], rtol=0, atol=1e-9 * scale)
+    if cls_name != "PaperEstimatedNashTimeVarying":
+        np.testing.assert_allclose(pub[-1], cor[-1], rtol=0, atol=1e-9 * scale)
+    u = pol.predicted_inputs()
+    assert u.shape == (K - k0, 5)
+
+
+def test_paper_controllers_defaults_and_reset_errors() -> None:
+    import baselines
+
+    cfg = paper_example(dt=0.1)
+    for name in ("PaperNash", "PaperEstimatedNash", "PaperEstimatedNashTimeVarying"):
+        cls = getattr(baselines, name)
+        assert not cls(cfg).precise and cls(cfg, precise=True).precise
+        with pytest.raises(RuntimeError, match=r"call reset\(\) first"):
+            cls(cfg).corrected_error_trajectory()
+        with pytest.raises(ValueError, match=rf"{name} needs leader_tau == tau"):
+            cls(cfg.replace(leader_tau=0.3, leader_accel=[1.0] * cfg.n_steps))
+
+
+def test_time_varying_plan_carries_the_leaders_input() -> None:
+    """The time-varying plan's input table holds the leader's own input in column 0 (the
+    controller itself assumes u_0 = 0, as published)."""
+    from baselines import PaperEstimatedNashTimeVarying
+
+    la = np.linspace(-1.0, 1.0, 100)
+    cfg = paper_example(dt=0.1, leader_accel=la)  # the leader on the followers' lag
+    pol = PaperEstimatedNashTimeVarying(cfg)
+    _run_policy(cfg, pol, 10)
+    np.testing.assert_array_equal(pol.predicted_inputs()[:, 0], la[10:])
+
+
+def test_time_varying_effort_and_terminal_predictions() -> None:
+    """predicted_effort(mode) is the effort the env charges (to the O(dt^2) of the
+    step averages), in both effort modes; the plan's effort and terminal error are the
+    policy's predictions."""
+    from baselines import PaperEstimatedNashTimeVarying
+    from platoon_env.core import game
+
+    for mode in ("absolute", "relative"):
+        cfg = paper_example(dt=0.01, u_max=1e4, effort=mode)
+        pol = PaperEstimatedNashTimeVarying(cfg, precise=True)
+        env = PlatoonParallelEnv(cfg)
+        obs, _ = env.reset(seed=0)
+        pol.reset(env)
+        while env.agents:
+            obs, _, _, _, infos = env.step(pol.act(obs))
+        effort = np.array([infos[a]["effort"] for a in env.possible_agents])
+        np.testing.assert_allclose(pol.predicted_effort(mode), effort, rtol=2e-3)
+        np.testing.assert_array_equal(pol.initial_plan.effort(mode), pol.predicted_effort(mode))
+        yT = game.errors(env.sim_state.x[0], cfg.spacing)
+        np.testing.assert_array_equal(pol.initial_plan.terminal_error(),
+                                      pol.corrected_error_trajectory()[-1])
+        assert np.abs(pol.initial_plan.terminal_error() - yT).max() < 1e-3 * np.abs(yT).max()
+
+
+def test_time_varying_terms_from_a_later_step() -> None:
+    """terms() at k0 > 0: mu f_T is f at the free response over the remaining horizon
+    T - t_k0, written out with game.collision_risk."""
+    from baselines import PaperEstimatedNashTimeVarying
+    from platoon_env.core import game
+
+    cfg = paper_example(dt=0.1)
+    pol = PaperEstimatedNashTimeVarying(cfg)
+    t = pol.model
+    y0 = game.errors(cfg.x0, cfg.spacing)
+    for k0 in (0, 30, 70):
+        s = np.array([0.0, 0.5])
+        _, _, mu_fT, _ = pol.terms(y0, k0, s, t.psi_table(pol.g_f, s))
+        free_T = y0 @ _expA(0.5, cfg.horizon - k0 * cfg.dt).T
+        ref = t.mu * game.collision_risk(free_T, t.spacing, t.safe, t.mu, t.epsilon)
+        np.testing.assert_allclose(mu_fT, ref, rtol=1e-12)
+
+
+def test_time_varying_closed_loop_resolves() -> None:
+    from baselines import PaperEstimatedNashTimeVarying
+
+    cfg = paper_example(dt=0.1)
+    pol = PaperEstimatedNashTimeVarying(cfg, resolve_every=25)
+    assert pol.resolve_every == 25 and pol.name.endswith("_cl")
+    env = PlatoonParallelEnv(cfg)
+    obs, _ = env.reset(seed=0)
+    pol.reset(env)
+    for _ in range(30):
+        obs, *_ = env.step(pol.act(obs))
+    assert pol.plan.k0 == 25 and pol.initial_plan.k0 == 0
+    assert pol.plan.k_end == 50  # a re-solve covers the steps until the next one

@@ -161,3 +161,20 @@ def test_long_double_spacing_and_safe_distance_computed_in_float64() -> None:
                        game.collision_term(y, d, r, mu, 0.1))):
         assert got.dtype == np.float64
         np.testing.assert_array_equal(got, want)
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.core.game that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def test_collision_offset_is_a_float64_copy() -> None:
+    from platoon_env.core import game
+
+    y = np.array([[0.1, -0.2, 0.3]], np.float32)
+    z = game.collision_offset(y, 1.0 / 3.0)
+    assert z.dtype == np.float64 and z is not y
+    np.testing.assert_array_equal(z, [[float(y[0, 0]) + 1.0 / 3.0, float(y[0, 1]),
+                                       float(y[0, 2])]])
+    np.testing.assert_array_equal(y, np.array([[0.1, -0.2, 0.3]], np.float32))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from platoon_env import paper_random
-from platoon_env.core import game, sim
+from platoon_env.core import game, initial_states, sim
 from platoon_env.core.initial_states import sample_initial_states, sample_initial_states_per_platoon
 
 
@@ -35,3 +35,25 @@ def test_sim_reexports_the_samplers() -> None:
     """sim's names of the samplers (where they were defined before) are these functions."""
     assert sim.sample_initial_states is sample_initial_states
     assert sim.sample_initial_states_per_platoon is sample_initial_states_per_platoon
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.core.initial_states that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def test_sampler_draw_formula_and_no_draw_without_noise() -> None:
+    """A start is the config's mean plus sigma times standard normals from the
+    generator (followers only); with zero noise the generator is not touched."""
+    cfg = paper_random(init_noise=(0.01, 0.02, 0.03))
+    x = initial_states.sample_initial_states(cfg, np.random.default_rng(3), 2)
+    z = np.random.default_rng(3).standard_normal((2, cfg.n_followers, 3))
+    ref = np.repeat(cfg.x0[None], 2, axis=0)
+    ref[:, 1:] += z * np.array(cfg.init_noise)
+    np.testing.assert_array_equal(x, ref)
+    rng = np.random.default_rng(7)
+    before = rng.bit_generator.state
+    exact = initial_states.sample_initial_states(cfg.replace(init_noise=(0.0, 0.0, 0.0)), rng, 3)
+    assert rng.bit_generator.state == before
+    np.testing.assert_array_equal(exact, np.repeat(cfg.x0[None], 3, axis=0))

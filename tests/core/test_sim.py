@@ -8,12 +8,14 @@ components from their definitions. Nothing here calls platoon_env.core.dynamics.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 import scipy.linalg
 
 from platoon_env import PlatoonConfig, paper_example
-from platoon_env.core import sim
+from platoon_env.core import game, sim
 from platoon_env.core.model import make_model, model_of
 
 TAUS = (0.4, 0.7, 0.3)  # followers; the leader gets 0.9
@@ -451,3 +453,278 @@ def test_step_observe_scratch_is_per_thread() -> None:
     finally:
         sys.setswitchinterval(interval)
     assert got == ref
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.core.sim that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def _cfg(**kw: Any) -> PlatoonConfig:
+    """Three followers on different lags, a forced leader, every field non-uniform."""
+    base: dict[str, Any] = dict(
+        n_followers=3, tau=(0.4, 0.7, 0.3), leader_tau=0.9, spacing=(2.0, 3.0, 2.5),
+        safe_distance=(1.0, 1.5, 0.5), omega=(3.0, 5.0, 8.0), mu=(10.0, 4.0, 2.0),
+        horizon=0.6, dt=0.1, leader_accel=(0.5, -1.0, 2.0, 0.0, -0.5, 1.5),
+        initial_state=[[0.0, 20.0, 0.0], [-4.0, 19.0, 0.5], [-8.0, 21.0, -0.3],
+                       [-11.0, 20.5, 0.2]],
+    )
+    base.update(kw)
+    return PlatoonConfig(**base)
+
+
+def _expA(tau: float, s: float) -> np.ndarray:
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0 / tau]])
+    return scipy.linalg.expm(A * s)
+
+
+def _at_step(state: sim.SimState, k: list[int]) -> sim.SimState:
+    return state._replace(k=np.asarray(k, dtype=np.int64))
+
+
+def test_init_dtypes() -> None:
+    """done, in_collision and collided are bool arrays (a float ``done`` broke ``~``
+    on the vector env's first step), k is int64, the rest float64."""
+    cfg = _cfg()
+    s = sim.init(model_of(cfg), np.repeat(cfg.x0[None], 2, axis=0).astype(np.float32))
+    for name in ("done", "in_collision", "collided"):
+        assert getattr(s, name).dtype == np.bool_, name
+    assert s.k.dtype == np.int64
+    for name in ("x", "u_prev", "effort", "terminal", "collision_cost", "penalty",
+                 "potential", "shaping_offset", "min_gap"):
+        assert getattr(s, name).dtype == np.float64, name
+
+
+def test_a_gap_equal_to_the_safe_distance_is_no_collision() -> None:
+    """gap < r_i is a collision (strict), at init and after a step. Positions chosen so
+    that the gap is exactly r_i in floating point (standing platoon, zero inputs)."""
+    cfg = paper_example(n_followers=2, dt=0.1, safe_distance=1.0, spacing=2.0)
+    model = model_of(cfg)
+    x = np.zeros((1, 3, 3))
+    x[0, :, 0] = [0.0, -1.0, -2.0]  # gaps exactly r = 1 (the config refuses such a start)
+    state = sim.init(model, x)
+    assert not state.in_collision.any() and not state.collided.any()
+    res = sim.step(model, state, np.zeros((1, 2)))
+    np.testing.assert_array_equal(res.state.x, x)
+    assert not res.state.in_collision.any() and not res.state.collided.any()
+    x[0, 2, 0] = np.nextafter(-1.0 - 1.0, 0.0)  # a hair inside: a collision
+    assert sim.init(model, x).in_collision[0].tolist() == [False, True]
+
+
+@pytest.mark.parametrize("ca", ["terminal", "off"])
+def test_platoons_ending_at_different_steps(ca: str) -> None:
+    """A batch whose platoons are at different steps: the one reaching T pays its
+    terminal cost, the others are exactly as if stepped alone (also observed alone)."""
+    cfg = _cfg(collision_avoidance=ca, terminate_on_collision=True, collision_penalty=0.5)
+    model = model_of(cfg)
+    K = cfg.n_steps
+    x = np.repeat(cfg.x0[None], 2, axis=0)
+    both = _at_step(sim.init(model, x), [K - 1, 0])
+    u = np.array([[0.3, -0.2, 0.1], [1.0, -1.0, 0.5]])
+    res = sim.step(model, both, u)
+    for b in range(2):
+        alone = sim.step(model, _at_step(sim.init(model, x[b:b + 1]), [both.k[b]]),
+                         u[b:b + 1])
+        for f_both, f_alone in zip(res.state, alone.state, strict=True):
+            np.testing.assert_array_equal(f_both[b:b + 1], f_alone)
+        np.testing.assert_array_equal(res.reward[b:b + 1], alone.reward)
+        np.testing.assert_array_equal(res.terminated[b:b + 1], alone.terminated)
+        np.testing.assert_array_equal(sim.observe(model, res.state)[b:b + 1],
+                                      sim.observe(model, alone.state))
+    assert res.terminated.tolist() == [True, False]  # T, and no collision
+    assert (res.state.terminal[0] > 0).all() and (res.state.terminal[1] == 0).all()
+    if ca == "terminal":
+        assert (res.state.collision_cost[1] == 0).all()
+
+
+def test_terminate_on_collision_per_platoon_and_at_t() -> None:
+    """With terminate_on_collision, T still terminates, and a collision terminates its
+    own platoon only."""
+    cfg = paper_example(dt=0.5, terminate_on_collision=True)
+    model = model_of(cfg)
+    far = np.array(cfg.x0)
+    far[1:, 0] -= 50.0 * np.arange(1, 5)  # no collision in 10 s of zero inputs
+    x = np.stack([far, np.array(cfg.x0)])  # platoon 1 collides (the paper's zero input)
+    state = sim.init(model, x)
+    ended_at = [None, None]
+    for k in range(1, cfg.n_steps + 1):
+        res = sim.step(model, state, np.zeros((2, 4)))
+        for b in range(2):
+            if res.terminated[b] and ended_at[b] is None:
+                ended_at[b] = k
+                assert res.state.in_collision[b].any() or k == cfg.n_steps
+        state = res.state._replace(done=np.zeros(2, dtype=bool))
+        if all(e is not None for e in ended_at):
+            break
+    assert ended_at[0] == cfg.n_steps and ended_at[1] < cfg.n_steps
+
+
+def test_collision_penalty_below_one_in_pi_and_reward() -> None:
+    """A penalty of 0.5 is charged once per entry, into the PI and the reward."""
+    cfg = paper_example(dt=0.1, collision_penalty=0.5)
+    model = model_of(cfg)
+    state = sim.init(model, cfg.x0[None])
+    for _ in range(cfg.n_steps):
+        res = sim.step(model, state, np.zeros((1, 4)))
+        entered = res.state.in_collision & ~state.in_collision
+        effort = res.state.effort - state.effort
+        terminal = res.state.terminal - state.terminal
+        np.testing.assert_allclose(res.reward, -(effort + terminal + 0.5 * entered),
+                                   rtol=1e-12, atol=1e-12)
+        state = res.state
+    assert state.penalty.sum() >= 0.5
+    np.testing.assert_array_equal(
+        sim.pi(state), state.effort + state.terminal + state.collision_cost + state.penalty)
+
+
+def test_step_past_the_horizon_holds_the_leaders_last_input() -> None:
+    cfg = _cfg()
+    model = model_of(cfg)
+    state = _at_step(sim.init(model, cfg.x0[None]), [cfg.n_steps])
+    res = sim.step(model, state, np.zeros((1, 3)))
+    assert res.u[0, 0] == cfg.leader_accel[-1]
+
+
+def test_step_with_changing_batch_sizes() -> None:
+    """One model stepping batches of 1, 3 and 1 platoons (per-size tables): each
+    platoon as if stepped alone."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    rng = np.random.default_rng(0)
+    x = cfg.x0[None] + np.concatenate([np.zeros((3, 1, 3)),
+                                       0.1 * rng.standard_normal((3, 3, 3))], axis=1)
+    u = rng.uniform(-1, 1, (3, 3))
+    alone = [sim.step(model, sim.init(model, x[b:b + 1]), u[b:b + 1]).state.x for b in range(3)]
+    three = sim.step(model, sim.init(model, x), u).state.x
+    again = sim.step(model, sim.init(model, x[1:2]), u[1:2]).state.x
+    for b in range(3):
+        np.testing.assert_array_equal(three[b:b + 1], alone[b])
+    np.testing.assert_array_equal(again, alone[1])
+
+
+def test_step_observe_fills_the_buffer_it_is_given() -> None:
+    """step_observe(out=buffer) writes the new state's observation fields into that
+    buffer (the batch reuses one), every entry of it (the scratch slot of each platoon
+    too, so that no stale value stays), and returns it; they are observe()'s of
+    step()'s."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    state = sim.init(model, np.repeat(cfg.x0[None], 2, axis=0))
+    u = np.array([[0.5, -0.2, 0.1], [0.0, 0.3, -0.4]])
+    buffer = sim.fields_buffer(model, 2)
+    buffer[:9] = np.nan  # stale values: every entry must be written, scratch slots too
+    res, F = sim.step_observe(model, state, u, out=buffer)
+    assert F is buffer
+    assert np.isfinite(F).all()
+    obs = sim.observation(model, res.state, buffer)
+    np.testing.assert_array_equal(obs, sim.observe(model, sim.step(model, state, u).state))
+
+
+def test_free_errors_by_hand() -> None:
+    """sim.free_errors: e^{(T-t_k) A_{i-1}} x_{i-1} - e^{(T-t_k) A_i} x_i - d_hat_i, per
+    platoon at its own step (clipped to K), the observations' pred_* fields."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    rng = np.random.default_rng(4)
+    x = cfg.x0[None] + 0.3 * rng.standard_normal((3, 4, 3))
+    k = np.array([0, 2, cfg.n_steps + 3])
+    yhat = sim.free_errors(model, x, k)
+    assert yhat.shape == (3, 3, 3)
+    taus = (cfg.leader_tau, *cfg.tau)
+    for b in range(3):
+        s = cfg.horizon - cfg.dt * min(int(k[b]), cfg.n_steps)
+        for i in range(1, 4):
+            ref = (_expA(taus[i - 1], s) @ x[b, i - 1] - _expA(taus[i], s) @ x[b, i]
+                   - [cfg.spacing[i - 1], 0.0, 0.0])
+            np.testing.assert_allclose(yhat[b, i - 1], ref, rtol=1e-11, atol=1e-11)
+    obs = sim.observe(model, sim.init(model, x)._replace(k=k))
+    np.testing.assert_array_equal(obs[..., 3:6], yhat.astype(np.float32))
+
+
+def test_free_errors_at_the_horizon_are_the_errors() -> None:
+    """At t = T (and past it) nothing is left to predict: yhat_i = y_i bit for bit, also
+    for a platoon at T in a batch whose other platoon is not (the per-platoon path), with
+    T - K dt != 0 in floating point (0.6 - 6 * 0.1 = -1.1e-16) and errors of mixed scale."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    rng = np.random.default_rng(9)
+    x = np.repeat(cfg.x0[None], 2, axis=0) + 0.3 * rng.standard_normal((2, 4, 3))
+    spacing = np.array(cfg.spacing)
+    x[0, 1:, 0] = x[0, :-1, 0] - spacing - 1e-3  # y_p = 1e-3
+    x[0, 1:, 1] = x[0, :-1, 1] - 5.0  # y_v = 5
+    assert cfg.horizon - cfg.dt * cfg.n_steps != 0.0
+    for k in ([cfg.n_steps, 2], [cfg.n_steps + 3, 0], [cfg.n_steps, cfg.n_steps]):
+        yhat = sim.free_errors(model, x, np.array(k))
+        np.testing.assert_array_equal(yhat[0], game.errors(x[0], cfg.spacing))
+
+
+def test_step_and_free_errors_compute_in_float64() -> None:
+    """Inputs wider than float64 (np.longdouble) are rounded on entry: sim.step's state,
+    reward and PI terms, step_observe's fields and free_errors are float64 and the bits
+    of the float64 inputs."""
+    cfg = _cfg()
+    model = model_of(cfg)
+    rng = np.random.default_rng(10)
+    x = np.repeat(cfg.x0[None], 3, axis=0) + 0.3 * rng.standard_normal((3, 4, 3))
+    u = rng.uniform(-1.0, 1.0, (3, 3))
+    u_ld = u.astype(np.longdouble) + np.spacing(u).astype(np.longdouble) / 4
+    x_ld = x.astype(np.longdouble) + np.spacing(x).astype(np.longdouble) / 4
+    state = sim.init(model, x)
+    want = sim.step(model, state, u)
+    for got in (sim.step(model, state, u_ld), sim.step_observe(model, state, u_ld)[0]):
+        for name in ("x", "effort", "collision_cost", "penalty", "potential"):
+            assert getattr(got.state, name).dtype == np.float64
+            np.testing.assert_array_equal(getattr(got.state, name), getattr(want.state, name))
+        np.testing.assert_array_equal(got.reward, want.reward)
+    np.testing.assert_array_equal(sim.step_observe(model, state, u_ld)[1],
+                                  sim.step_observe(model, state, u)[1])
+    k = np.array([0, 2, 4])
+    got_free = sim.free_errors(model, x_ld, k)
+    assert got_free.dtype == np.float64
+    np.testing.assert_array_equal(got_free, sim.free_errors(model, x, k))
+
+
+def test_batched_step_past_the_horizon_with_platoons_apart() -> None:
+    cfg = _cfg()
+    model = model_of(cfg)
+    state = _at_step(sim.init(model, np.repeat(cfg.x0[None], 2, axis=0)), [cfg.n_steps, 0])
+    res = sim.step(model, state, np.zeros((2, 3)))
+    assert res.u[:, 0].tolist() == [cfg.leader_accel[-1], cfg.leader_accel[0]]
+
+
+def test_free_errors_with_two_lag_groups() -> None:
+    """One lag for the followers, another for the leader (two lag groups): the free
+    response of each vehicle on its own lag."""
+    cfg = paper_example(dt=0.1, leader_tau=0.9)
+    model = model_of(cfg)
+    rng = np.random.default_rng(8)
+    x = cfg.x0[None] + 0.3 * rng.standard_normal((2, 5, 3))
+    k = np.array([3, 3])
+    yhat = sim.free_errors(model, x, k)
+    s = cfg.horizon - 3 * cfg.dt
+    taus = (0.9, 0.5, 0.5, 0.5, 0.5)
+    for b in range(2):
+        for i in range(1, 5):
+            ref = (_expA(taus[i - 1], s) @ x[b, i - 1] - _expA(taus[i], s) @ x[b, i]
+                   - [cfg.spacing[i - 1], 0.0, 0.0])
+            np.testing.assert_allclose(yhat[b, i - 1], ref, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("ca", ["terminal", "off"])
+def test_done_of_platoons_at_different_steps_without_collision_termination(ca: str) -> None:
+    """Platoons at different steps, no termination on collision: the new state's ``done``
+    is ``terminated`` (the core never truncates), True exactly where k + 1 reaches K
+    (docs/env.md, Episode End), the same as each platoon stepped alone."""
+    cfg = _cfg(collision_avoidance=ca, terminate_on_collision=False)
+    model = model_of(cfg)
+    K = cfg.n_steps
+    x = np.repeat(cfg.x0[None], 3, axis=0)
+    k = [K - 1, 0, K - 1]
+    res = sim.step(model, _at_step(sim.init(model, x), k), np.zeros((3, 3)))
+    expected = [kb + 1 >= K for kb in k]
+    assert res.terminated.tolist() == expected
+    assert res.state.done.tolist() == expected
+    for b in range(3):
+        alone = sim.step(model, _at_step(sim.init(model, x[b:b + 1]), [k[b]]), np.zeros((1, 3)))
+        assert alone.state.done.tolist() == [expected[b]]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from platoon_env import PlatoonParallelEnv, paper_example, paper_random
 from platoon_env.core import sim
 from platoon_env.core import sim_scalar as sim_one
 from platoon_env.core.model import model_of
@@ -43,3 +44,45 @@ def test_float_path_functions_equal_the_batched_core(name: str) -> None:
             state = res.state
             if terminated:
                 break
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.core.sim_scalar that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def test_the_float_path_of_one_platoon() -> None:
+    """sim_one.one_step (the ParallelEnv's float path) against the batched step: a penalty
+    below one, a gap exactly r, stepping past T; one_state / one_observation round
+    trips."""
+    cfg = paper_example(dt=0.1, collision_penalty=0.5)
+    model = model_of(cfg)
+    state = sim.init(model, cfg.x0[None])
+    one = sim_one.one_state(state)
+    for _ in range(cfg.n_steps):
+        res = sim.step(model, state, np.zeros((1, 4)))
+        one, reward, terminated, _ = sim_one.one_step(model, one, [0.0] * 4)
+        np.testing.assert_allclose(reward, res.reward[0], rtol=1e-12, atol=1e-12)
+        assert one.penalty == res.state.penalty[0].tolist()
+        assert terminated == bool(res.terminated[0]) and one.done == terminated
+        state = res.state
+    assert sum(one.penalty) >= 0.5
+    assert sim_one.one_state(state).done  # a finished episode stays finished
+    past, *_ = sim_one.one_step(model, one, [0.0] * 4)  # past T: the leader's last input
+    assert past.u_prev[0] == model.leader_u[-1]
+    standing = paper_example(n_followers=2, dt=0.1)
+    m2 = model_of(standing)
+    x = np.zeros((1, 3, 3))
+    x[0, :, 0] = [0.0, -1.0, -2.0]  # gaps exactly r = 1
+    nxt, *_ = sim_one.one_step(m2, sim_one.one_state(sim.init(m2, x)), [0.0, 0.0])
+    assert nxt.in_collision == [False, False]
+    info_cfg = paper_random(sensor_noise=(0.1, 0.0, 0.0), v2v_delay=1)
+    env = PlatoonParallelEnv(info_cfg)
+    env.reset(seed=0)
+    m3 = model_of(info_cfg)
+    one3 = sim_one.one_state(env.sim_state)
+    fields = sim_one.one_fields(m3, one3)
+    with_state = sim_one.one_observation(m3, one3, fields, env.info_state, env.sim_state)
+    np.testing.assert_array_equal(sim_one.one_observation(m3, one3, fields, env.info_state),
+                                  with_state)

@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 
 from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_random
 from platoon_env.core.scenarios import REALISTIC_INFORMATION
-from platoon_env.envs.batch import PlatoonBatch, check_count
+from platoon_env.envs.batch import PlatoonBatch, check_count, check_initial_states
+from tests.core.test_sim import _cfg
 
 SEED = 7
 
@@ -343,3 +344,124 @@ def test_partial_reset_keeps_the_core_layout_and_no_fields_buffer() -> None:
     shaped.reset()
     shaped.step(np.zeros((2, cfg.n_followers)))
     assert shaped._buffer is not None
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.envs.batch that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def test_batch_step_of_some_rows_returns_the_whole_batch() -> None:
+    cfg = _cfg()
+    batch = PlatoonBatch(cfg, 3)
+    batch.reset()
+    res = batch.step(np.ones((3, 3)), np.array([0, 2]))
+    assert res.state is batch.state
+    np.testing.assert_array_equal(res.u, batch.state.u_prev)
+    assert res.u[1].tolist() == [0.0, 0.0, 0.0, 0.0] and res.u[0, 1:].tolist() == [1.0] * 3
+    assert res.truncated.dtype == np.bool_ and not res.truncated.any()
+
+
+def test_seed_lists_with_none_entries() -> None:
+    """A None entry keeps the platoon's generator, or gives it a fresh one."""
+    cfg = _cfg()
+    batch = PlatoonBatch(cfg, 3)
+    batch.seed([None, 5, None], np.arange(3))
+    assert all(isinstance(r, np.random.Generator) for r in batch.rngs)
+    assert batch.rngs[0] is not batch.rngs[2]
+    kept = batch.rngs[0]
+    state = kept.bit_generator.state  # type: ignore[union-attr]
+    batch.seed([None, 6, 7], np.arange(3))
+    assert batch.rngs[0] is kept and kept.bit_generator.state == state  # type: ignore[union-attr]
+    fresh = PlatoonBatch(cfg, 2)
+    fresh.seed([4, None], np.arange(2))
+    assert isinstance(fresh.rngs[1], np.random.Generator)
+
+
+def test_checked_starts_are_remembered(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The documented memory: a start checked once is not checked by the config again
+    (a training pool resets from the same starts every episode); without a memory, the
+    function checks every time."""
+    cfg = paper_random()
+    calls: list[Any] = []
+    real = PlatoonConfig.replace
+
+    def spy(self: PlatoonConfig, **changes: Any) -> PlatoonConfig:
+        calls.append(changes)
+        return real(self, **changes)
+
+    monkeypatch.setattr(PlatoonConfig, "replace", spy)
+    batch = PlatoonBatch(cfg, 2)
+    x0 = np.stack([np.array(cfg.x0), np.array(cfg.x0) - [0.0, 0.5, 0.0]])
+    batch.reset(initial_state=x0)
+    assert len(calls) == 2
+    batch.reset(initial_state=x0.copy())
+    batch.reset(initial_state=x0[0])
+    assert len(calls) == 2
+    check_initial_states(cfg, x0, 2)
+    check_initial_states(cfg, x0, 2)
+    assert len(calls) == 6
+
+
+def test_an_unseeded_batch_with_given_starts_draws_its_information_noise() -> None:
+    """reset(initial_state=...) of a batch never seeded, with sensor noise: the starts are
+    the ones given and the information state is drawn from fresh generators, one per
+    platoon (no sampling seeded them)."""
+    cfg = paper_random(sensor_noise=(0.1, 0.0, 0.0))
+    batch = PlatoonBatch(cfg, 2)
+    batch.reset(initial_state=cfg.x0)
+    assert batch.state is not None and batch.info is not None
+    np.testing.assert_array_equal(batch.state.x, np.repeat(cfg.x0[None], 2, axis=0))
+    assert all(r is not None for r in batch.rngs)
+    obs = batch.observe()
+    assert np.isfinite(obs).all()
+    assert not np.array_equal(obs[0], obs[1])  # two generators, two noise draws
+
+
+def test_a_refused_dtype_names_no_platoon() -> None:
+    cfg = paper_random()
+    bad = np.array(cfg.x0, dtype=object)[None]
+    bad[0, 1, 1] = None
+    with pytest.raises(ValueError, match="initial_state must hold real numbers") as exc:
+        PlatoonBatch(cfg, 1).reset(initial_state=bad)
+    assert "platoon" not in str(exc.value)
+
+
+def test_imperfect_information_with_platoons_ending_apart() -> None:
+    """Sensor noise, V2V delay and loss in a batch whose platoons end at different steps
+    (partial steps and resets of the information state): platoon b is bit for bit the
+    ParallelEnv seeded s + b, observations, rewards and the information infos."""
+    from platoon_env.envs.vector import PlatoonVectorEnv
+
+    cfg = paper_random(horizon=2.0, action_scale="normalized", terminate_on_collision=True,
+                       collision_avoidance="terminal", init_noise=(0.8, 1.0, 0.5),
+                       sensor_noise=(0.1, 0.05, 0.02), v2v_delay=2, packet_loss=0.3)
+    B, n = 3, cfg.n_followers
+    vec = PlatoonVectorEnv(num_envs=B, config=cfg)
+    vec.reset(seed=5)
+    pars = [PlatoonParallelEnv(vec.config) for _ in range(B)]
+    for b, e in enumerate(pars):
+        e.reset(seed=5 + b)
+    agents = pars[0].possible_agents
+    rng = np.random.default_rng(2)
+    pending = np.zeros(B, dtype=bool)
+    partial = 0
+    for _ in range(3 * cfg.n_steps):
+        a = rng.uniform(-1.3, 1.3, (B, n))
+        obs, rew, term, trunc, infos = vec.step(a)
+        partial += bool(pending.any() and not pending.all())
+        for b, e in enumerate(pars):
+            if pending[b]:
+                o, inf = e.reset()
+                assert rew[b] == 0.0
+            else:
+                o, r, _, _, inf = e.step({ag: a[b, i:i + 1] for i, ag in enumerate(agents)})
+                assert rew[b] == sum(r[ag] for ag in agents)
+            np.testing.assert_array_equal(obs[b], np.concatenate([o[ag] for ag in agents]))
+            for key, value in infos.items():
+                if not key.startswith("_") and key in inf[agents[0]]:
+                    np.testing.assert_array_equal(value[b], [inf[ag][key] for ag in agents],
+                                                  err_msg=key)
+        pending = term | trunc
+    assert partial > 0

@@ -24,7 +24,7 @@ from gymnasium.utils.passive_env_checker import check_obs
 from gymnasium.vector import AutoresetMode
 
 import platoon_env  # noqa: F401  (registers the ids)
-from platoon_env import PlatoonConfig, paper_random
+from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_random
 from platoon_env.envs.centralized import INFO_KEYS
 from platoon_env.envs.vector import PlatoonVectorEnv
 from tests.envs.test_batch import SCENARIOS, SEED, parallel_envs
@@ -347,3 +347,119 @@ def test_blocked_core_leaves_every_output_unchanged(
             assert np.array_equal(x, y)
         n_ends += int((out[2] | out[3]).sum())
     assert n_ends >= 2 * B
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.envs.vector that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def _warned_at_the_caller(filename: str) -> bool:
+    """A warning's stacklevel points at the caller of the API (this file), not at the
+    package or pytest; under mutmut every package function is called through its
+    trampoline, which then takes the caller's place."""
+    return filename == __file__ or filename.endswith("mutmut/mutation/trampoline.py")
+
+
+def test_vector_env_defaults_and_bad_masks() -> None:
+    from platoon_env.envs.vector import PlatoonVectorEnv, vector_env
+
+    assert PlatoonVectorEnv().num_envs == 1 and vector_env().num_envs == 1
+    env = PlatoonVectorEnv(num_envs=3)
+    env.reset(seed=0)
+    for bad in (np.ones(4, dtype=bool), np.ones(3, dtype=int), np.ones((3, 1), dtype=bool)):
+        with pytest.raises(ValueError, match="reset_mask"):
+            env.reset(options={"reset_mask": bad})
+
+
+def test_vector_env_seeds_its_np_random_and_warns_at_the_caller() -> None:
+    from gymnasium.utils import seeding
+
+    from platoon_env.envs.vector import PlatoonVectorEnv
+
+    env = PlatoonVectorEnv(num_envs=2)
+    env.reset(seed=11)
+    ref, _ = seeding.np_random(11)
+    assert env.np_random.integers(2**31) == ref.integers(2**31)
+    with pytest.warns(UserWarning, match="unknown reset options") as rec:
+        env.reset(options={"bogus": 1})
+    assert _warned_at_the_caller(rec[0].filename), rec[0].filename
+
+
+def test_vector_env_subset_reset_leaves_the_other_platoons() -> None:
+    from platoon_env.envs.vector import PlatoonVectorEnv
+
+    env = PlatoonVectorEnv(num_envs=3)
+    env.reset(seed=2)
+    env.step(np.full((3, 4), 0.5, np.float32))
+    before = [np.array(f, copy=True) for f in env.sim_state]
+    env.reset(seed=9, options={"reset_mask": np.array([False, True, False])})
+    after = env.sim_state
+    for f_before, f_after in zip(before, after, strict=True):
+        np.testing.assert_array_equal(f_after[[0, 2]], f_before[[0, 2]])
+    assert after.k.tolist() == [1, 0, 1]
+
+
+def test_vector_env_render() -> None:
+    from platoon_env.envs.vector import PlatoonVectorEnv
+
+    cfg = paper_random(horizon=2.0, action_scale="normalized")
+    env = PlatoonVectorEnv(num_envs=2, config=cfg, render_mode="rgb_array")
+    with pytest.raises(RuntimeError, match=r"render\(\) called before reset\(\)"):
+        env.render()
+    env.reset(seed=3)
+    for _ in range(7):
+        env.step(np.zeros((2, 4), np.float32))
+    frames = env.render()
+    par = PlatoonParallelEnv(cfg, render_mode="rgb_array")
+    par.reset(seed=4)  # platoon 1 of the batch is the env seeded 3 + 1
+    for _ in range(7):
+        par.step({a: np.zeros(1, np.float32) for a in par.agents})
+    np.testing.assert_array_equal(frames[1], par.render())
+
+
+def test_vector_env_subset_reset_clears_only_its_platoons_clipped_flags() -> None:
+    """``clipped`` is per platoon the clipped actions of its last step: a reset of some
+    platoons clears theirs (none applied since) and keeps the others' (docs: the infos)."""
+    from platoon_env.envs.vector import PlatoonVectorEnv
+
+    env = PlatoonVectorEnv(num_envs=3)
+    env.reset(seed=2)
+    a = np.full((3, 4), 0.5, np.float32)
+    a[:, 1] = 50.0  # far outside the action space: clipped for every platoon
+    _, _, _, _, infos = env.step(a)
+    assert infos["clipped"].tolist() == [[False, True, False, False]] * 3
+    _, infos = env.reset(seed=9, options={"reset_mask": np.array([False, True, False])})
+    assert infos["clipped"].tolist() == [[False, True, False, False], [False] * 4,
+                                         [False, True, False, False]]
+    assert infos["_clipped"].tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("mask", [None, [True, False, True]])
+def test_vector_env_reset_infos_are_read_only_masks_included(mask: list[bool] | None) -> None:
+    """Every array of the infos is read-only, the masks of a reset too (writing raises
+    ValueError), and a reset's masks are its reset mask."""
+    from platoon_env.envs.vector import PlatoonVectorEnv
+
+    env = PlatoonVectorEnv(num_envs=3)
+    env.reset(seed=1)
+    opts = None if mask is None else {"reset_mask": np.array(mask)}
+    _, infos = env.reset(seed=4, options=opts)
+    for key, value in infos.items():
+        if key.startswith("_"):
+            assert value.tolist() == (mask or [True] * 3), key
+        with pytest.raises(ValueError, match="read-only"):
+            value[0] = value[0]
+
+
+def test_vector_module_leaves_the_sb3_vec_env_to_rl() -> None:
+    """The SB3 VecEnv is ``platoon_env.rl.vec_env``'s (README); a missing name of
+    platoon_env.envs.vector is an AttributeError that names the module and the name."""
+    import platoon_env.envs.vector as vector
+
+    with pytest.raises(AttributeError, match="platoon_env.envs.vector.*no attribute 'PlatoonSB3"):
+        vector.PlatoonSB3VecEnv  # noqa: B018
+    with pytest.raises(AttributeError,
+                       match="platoon_env.envs.vector.*no attribute 'no_such_name'"):
+        vector.no_such_name  # noqa: B018

@@ -7,6 +7,7 @@ under both in tests/envs/test_batch.py.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -328,3 +329,80 @@ def test_sb3_bad_set_options_leaves_later_resets_working() -> None:
     twin = _sb3(cfg, 2)
     twin.seed(11)
     assert np.array_equal(a, twin.reset())
+
+
+# ---------------------------------------------------------------- mutation killers
+# Each pins a documented behaviour of platoon_env.rl.vec_env that a mutant
+# changed unnoticed by the tests above, against a reference written out here
+# (docs/dev/mutation.md).
+
+
+def _warned_at_the_caller(filename: str) -> bool:
+    """A warning's stacklevel points at the caller of the API (this file), not at the
+    package or pytest; under mutmut every package function is called through its
+    trampoline, which then takes the caller's place."""
+    return filename == __file__ or filename.endswith("mutmut/mutation/trampoline.py")
+
+
+def test_sb3_defaults_seed_and_kwargs() -> None:
+    pytest.importorskip("stable_baselines3")
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv, sb3_vec_env
+
+    assert PlatoonSB3VecEnv().num_envs == 4 and sb3_vec_env().num_envs == 4
+    venv = sb3_vec_env(2, config=paper_random(n_followers=3))
+    assert venv.num_envs == 6 and venv.config.n_followers == 3
+    a, b = venv.seed(), venv.seed()
+    assert all(isinstance(s, int) for s in a) and a != b
+    assert a[:3] == [a[0]] * 3 and a[3] == a[0] + 1
+
+
+def test_sb3_options_per_vehicle_and_warnings() -> None:
+    pytest.importorskip("stable_baselines3")
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
+
+    cfg = paper_random()
+    x0 = np.array(cfg.x0)
+    venv = PlatoonSB3VecEnv(num_platoons=2, config=cfg)
+    # only each platoon's first vehicle carries the start; equal copies are accepted
+    venv.set_options([{"initial_state": x0}, {}, {}, {}, {"initial_state": x0.copy()},
+                      {"initial_state": x0.copy()}, {}, {"initial_state": x0.tolist()}])
+    venv.reset()
+    np.testing.assert_array_equal(venv.sim_state.x, np.broadcast_to(x0, (2, 5, 3)))
+    for j, bad in ((1, x0 + 1.0), (5, [[0.0, 1.0], [2.0]])):  # vehicle 2: differs, ragged
+        opts: list[dict[str, Any]] = [{"initial_state": x0}] * 8
+        opts = [dict(o) for o in opts]
+        opts[j] = {"initial_state": bad}
+        with pytest.raises(ValueError, match=rf"options\[{j}\].*differs from "
+                                             rf"options\[{j // 4 * 4}\]'s"):
+            venv.set_options(opts)
+    venv.set_options(None)  # clears them
+    one = PlatoonSB3VecEnv(num_platoons=1, config=cfg)
+    one.set_options({"initial_state": x0})
+    one.reset()
+    np.testing.assert_array_equal(one.sim_state.x[0], x0)
+    one.set_options({"bogus": 1})
+    with pytest.warns(UserWarning, match=r"unknown reset options \['bogus'\]") as rec:
+        one.reset()
+    assert _warned_at_the_caller(rec[0].filename), rec[0].filename
+
+
+def test_sb3_close_and_whole_env_methods() -> None:
+    pytest.importorskip("stable_baselines3")
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
+
+    venv = PlatoonSB3VecEnv(num_platoons=1)
+    venv.reset()
+    assert venv.env_method("get_wrapper_attr", name="num_platoons") == [1] * 4
+    with pytest.raises(ValueError, match=r"env_method\('reset'\) acts on the whole"):
+        venv.env_method("reset", indices=[0])
+    with pytest.raises(ValueError, match="set_attr acts on the whole"):
+        venv.set_attr("x", 1, indices=[1])
+    venv.step_async(np.zeros((4, 1)))
+    venv.close()  # with actions queued: step_wait consumes them and refuses
+    with pytest.raises(RuntimeError, match=r"step\(\) called before reset\(\)"):
+        venv.step_wait()
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.step_async(np.zeros((4, 1)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        venv.reset()  # usable again after close
