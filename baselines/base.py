@@ -29,7 +29,7 @@ feedback law is :meth:`BaselinePolicy.state_from_obs` of the env's observations
 chained from the leader's known trajectory through every follower's *measured* errors
 y~_i; the CACC law's feedforward is the *received* predecessor input. The attribute
 ``information`` chooses: ``"auto"`` (default: measured exactly when the env's
-information is imperfect, so perfect-information results are unchanged bit for bit),
+information is imperfect, so perfect-information results read the exact state),
 ``"measured"`` or ``"true"`` (the exact core state, an oracle for comparisons);
 ``make_baseline(name, config, information=...)`` sets it.
 
@@ -79,7 +79,8 @@ class AnalyticPolicy(Policy, Protocol):
     def predicted_pi(
         self, effort: str | None = None, collision_avoidance: str | None = None
     ) -> dict[str, F64]:
-        """Predicted PI components per follower, as :func:`platoon_env.core.game.performance_index`."""
+        """Predicted PI components per follower, as
+        :func:`platoon_env.core.game.performance_index`."""
         ...
 
 

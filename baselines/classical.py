@@ -21,11 +21,11 @@ ZOH), and the string gain peaks at 2/sqrt(3) = 1.155 at w = lam/sqrt(2) for ever
 (:func:`string_gain_peak`). Like every constant-spacing predecessor-following law it is
 *not* string stable (peak > 1).
 
-The earlier default, ``"triple_pole"`` (k_p = tau lam^3, k_v = 3 tau lam^2,
+The alternative, ``"triple_pole"`` (k_p = tau lam^3, k_v = 3 tau lam^2,
 k_a = 3 tau lam - 1: a triple pole at -lam), needs k_a < 0 for tau < 1/(3 lam), and its
-string gain grows as tau shrinks (1.206 at tau = 0.5, 1.59 at 0.2, 3.06 at 0.1): on the
-paper example with tau = 0.1 it collides (min gap -17.5 m, sum of J_i 2191, against 62.5
-and no collision for the default); measured in tests/baselines/test_classical.py.
+string gain grows as tau shrinks (1.206 at tau = 0.5, 1.59 at 0.2, 3.06 at 0.1), so
+fast engines amplify disturbances down the platoon: with tau = 0.1 on the paper example
+it collides where the default does not (``docs/baselines.md``).
 
 **CACC** (:class:`CACC`, registry name ``cacc``): the same feedback plus the
 predecessor's input received over V2V as feedforward, the classical cooperative adaptive
@@ -56,10 +56,10 @@ zero-order-hold response of one vehicle (rows p, v, a), k = (k_p, k_v, k_a) and
     Gamma_d(z) = (k^T Phi + z^{-(d+1)})
                  / (1/F + k^T Phi + h (k_p Phi_v + k_v Phi_a + (k_a / tau)(z^{-1} - Phi_a)))
 
-(:func:`cacc_gamma_discrete`; tests/core/test_information.py checks it against the env's
-steady-state response to a sinusoidal leader). String stable iff |Gamma| <= 1 at every
-frequency. h = 0: at theta = 0, Gamma = 1 (disturbances pass on unattenuated); for
-theta > 0, Gamma = 1 - (1 - e^{-theta s}) Q / (K + Q) and
+(:func:`cacc_gamma_discrete`; the env's steady-state response to a sinusoidal leader is
+its independent check, :func:`platoon_env.reports.robustness.cacc_string_table`).
+String stable iff |Gamma| <= 1 at every frequency. h = 0: at theta = 0, Gamma = 1
+(disturbances pass on unattenuated); for theta > 0, Gamma = 1 - (1 - e^{-theta s}) Q / (K + Q) and
 |Gamma(jw)|^2 = 1 + 2 theta (k_v - tau k_p + theta k_p / 2) w^4 / k_p^2 + O(w^5) > 1 at
 low frequency whenever k_v > tau k_p (the lag-compensating gains: k_v - tau k_p =
 2 lam): **constant-spacing CACC is string unstable for every delay**. h > 0: Gamma(0) = 1

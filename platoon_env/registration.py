@@ -20,7 +20,8 @@ def register() -> None:
             # the entry points apply env.RL_DEFAULTS (normalised actions, u_max =
             # RL_U_MAX) when no config is given; as registry kwargs they would also
             # override an explicit config's fields
-            pettingzoo.register(kind, PETTINGZOO_ID, entry_point=f"platoon_env.envs.parallel:{entry}")  # type: ignore[arg-type]
+            pettingzoo.register(kind, PETTINGZOO_ID,  # type: ignore[arg-type]
+                                entry_point=f"platoon_env.envs.parallel:{entry}")
     # The centralised views use normalised actions (CentralizedPlatoonEnv's default);
     # paper_random has u_max = RL_U_MAX already, the paper view gets it here so that
     # action 1 is a physical input (the paper's game has no bound).

@@ -27,8 +27,8 @@ Suites (``platoon-env bench [SUITE] ...``; ``scripts/benchmark.py`` and
   4. The cost per vehicle-step of the VectorEnv at a fixed batch (256 platoons,
      :data:`SCALING_BATCHES`), N from 16 to 4096: max / min within 1.5x.
      ``--scaling-batch`` takes several batches: the first carries the target, the
-     others (by default 64, the batch of the runs before 2026-12-18) are shown beside it
-     as (info) rows.
+     others (by default 64, where the fixed cost of a step dominates the N = 16 point) are
+     shown beside it as (info) rows.
   5. Peak RSS of the B = 16384 run in a subprocess of its own. Target < 300 MB.
   6. (info) the SB3 VecEnv (one follower per sub-env) against the VectorEnv.
 

@@ -56,10 +56,10 @@ def env_throughput(tc: Any, seconds: float = 3.0) -> dict[str, float]:
 
 
 class VecTruncateAtHorizon:
-    """The old end-of-episode semantics, for the termination-vs-truncation ablation: an
-    SB3 VecEnv wrapper that reports every episode end at t = T as a *truncation*
-    (``info["TimeLimit.truncated"] = True``), so SB3 bootstraps gamma V(s_T) there, as
-    it did before the horizon became a termination (docs/rl.md). Built lazily (SB3)."""
+    """The time-limit reading of the horizon, for the termination-vs-truncation ablation:
+    an SB3 VecEnv wrapper that reports every episode end at t = T as a *truncation*
+    (``info["TimeLimit.truncated"] = True``), so SB3 bootstraps gamma V(s_T) there,
+    as if T were not part of the game (docs/rl.md). Built lazily (SB3)."""
 
     def __new__(cls, venv: Any) -> Any:
         from stable_baselines3.common.vec_env import VecEnvWrapper

@@ -130,8 +130,8 @@ def vmas_step(ref: Reference, batch: int) -> Callable[[], Any]:
     """One step of VMAS simple_spread (4 agents, CPU, zero actions, no resets)."""
     import torch
 
-    # One torch thread, as numpy runs here: apples to apples, and with two threads on two
-    # cores VMAS was no faster on an idle machine and several times slower on a busy one.
+    # One torch thread, as numpy runs here: the ratio compares single-threaded engines, and
+    # torch's threads would compete for the cores the bench shares with its floor.
     torch.set_num_threads(1)
     env = ref.module.make_env(
         scenario="simple_spread", num_envs=batch, device="cpu", continuous_actions=True,

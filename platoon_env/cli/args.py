@@ -54,7 +54,8 @@ def out_dir(text: str) -> Path:
 
 
 def scenario_name(text: str) -> str:
-    """argparse ``type=`` of a scenario preset name (:data:`platoon_env.core.scenarios.SCENARIOS`)."""
+    """argparse ``type=`` of a scenario preset name
+    (:data:`platoon_env.core.scenarios.SCENARIOS`)."""
     from platoon_env.core.scenarios import SCENARIOS
 
     if text not in SCENARIOS:

@@ -1,6 +1,6 @@
 """The evaluate command (``platoon-env evaluate``, ``scripts/evaluate.py``): glue over
-:func:`platoon_env.analysis.evaluation.evaluate`, :mod:`platoon_env.reports.plots` and the spec resolver
-:mod:`platoon_env.zoo.specs`.
+:func:`platoon_env.analysis.evaluation.evaluate`, :mod:`platoon_env.reports.plots` and the
+spec resolver :mod:`platoon_env.zoo.specs`.
 
 Use :func:`add_evaluate_arguments` on any ``argparse`` (sub)parser and
 :func:`run_evaluate` as its handler; :func:`evaluate_main` is the stand-alone command.
@@ -70,9 +70,9 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--out", default="out/evaluation", type=out_dir, help="output folder")
     p.add_argument("--stem", default="evaluation", help="file name stem of the tables")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
-                   help="run the rollouts and NashConv as Ray tasks (platoon_env.frameworks.ray_eval;"
-                        " needs ray): on a local Ray, or on the cluster at ADDRESS "
-                        "(HOST:PORT or 'auto'); the table is the same")
+                   help="run the rollouts and NashConv as Ray tasks "
+                        "(platoon_env.frameworks.ray_eval; needs ray): on a local Ray, or on "
+                        "the cluster at ADDRESS (HOST:PORT or 'auto'); the table is the same")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 if some policy raised (its row is an error row; "
                         "without --strict the table is written and the status is 0)")

@@ -47,8 +47,7 @@ DEFAULT_EPSILON = 0.1
 #: input bound, and the default must not clip any shipped baseline on the paper example:
 #: the largest input any of them asks for there is 8.8e4 m/s^2 (the closed-loop
 #: re-solve of eq. Nash-est-t, see docs/baselines.md; the sane controllers need < 8).
-#: RL scenarios set a physical bound instead (``paper_random``: 50 m/s^2). Checked by
-#: tests/baselines/test_base.py::test_default_u_max_on_the_paper_example.
+#: RL scenarios set a physical bound instead (``paper_random``: 50 m/s^2).
 DEFAULT_U_MAX = 1.0e6
 
 #: The bound of the RL scenarios (with ``action_scale="normalized"``, action 1 = 50 m/s^2).
@@ -58,7 +57,7 @@ RL_U_MAX = 50.0
 #: Smallest engine lag relative to the step, tau_i / dt (and leader_tau / dt). Below it the
 #: lag is not resolved by any float64 grid quantity (e^{-dt/tau} underflows long before,
 #: and the ZOH matrix exponential overflows near dt/tau = 1e60): the model is then a
-#: double integrator, a different game. Checked by tests/core/test_config.py.
+#: double integrator, a different game.
 MIN_TAU_OVER_DT = 1e-6
 
 #: Largest number of env steps K = T/dt. Beyond it t_k = k dt loses the precision needed

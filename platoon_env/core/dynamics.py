@@ -200,7 +200,8 @@ def expm_batch(M: F64) -> F64:
 
     Scaling and squaring with a degree-18 Taylor polynomial on M / 2^s, |M / 2^s|_1 <= 1/2
     (truncation < 1e-22). Used instead of ``scipy.linalg.expm`` on stacks of 3x3 to 6x6
-    matrices, whose per-matrix BLAS calls are ~100x slower when the CPUs are shared.
+    matrices: a few stacked matmuls for the whole stack instead of a scipy call, with its
+    own small BLAS calls, per matrix.
     """
     M = np.asarray(M, dtype=float)
     d = M.shape[-1]
@@ -223,8 +224,8 @@ def gramian_batch(tau_a: float, tau_b: float, s: F64) -> F64:
     exponential expm([[A_a, B_a B_b^T], [0, -A_b^T]] h) = [[., F12], [0, .]], W(h) =
     F12 e^{h A_b^T}, on h = s / 2^n <= min(tau) / 2 (for larger h, F12 grows like
     e^{h/tau} and the product loses ~1e-6 to cancellation), then n doublings
-    W(2h) = e^{hA_a} W(h) e^{hA_b^T} + W(h). Tested against ``scipy.integrate.quad_vec``
-    (tests/core/test_dynamics.py).
+    W(2h) = e^{hA_a} W(h) e^{hA_b^T} + W(h); ``scipy.integrate.quad_vec`` of the integrand
+    is the independent reference.
     """
     s = np.asarray(s, dtype=float).reshape(-1)
     Aa, Ba = continuous_matrices(tau_a)

@@ -34,7 +34,7 @@ message it received::
     r_i(k) = m_j(k - d)   if k - d >= 1 and the message was not lost,   else r_i(k-1),
     r_i(0) = m_j(0)       (the platoon exchanges its state before the start)
 
-With d = 0 and p = 0 this is today's link: ``predecessor_input`` = u_{i-1}(k-1).
+With d = 0 and p = 0 this is the perfect link: ``predecessor_input`` = u_{i-1}(k-1).
 
 **Topologies** append four fields to the 12 of :data:`platoon_env.core.sim.OBS_FIELDS`, from
 the received message of vehicle j and the follower's own (exact) current state::
@@ -44,7 +44,7 @@ the received message of vehicle j and the follower's own (exact) current state::
 
 (the received state is the sender's at send time, so a delay makes it stale by d dt).
 :func:`obs_fields` names the layout of a config. With every option at its default
-the env uses none of this and is bit for bit what it was (tests/core/test_information.py).
+the env uses none of this: its observations are exactly those of perfect information.
 """
 
 from __future__ import annotations

@@ -8,14 +8,15 @@ per-platoon Python work is drawing initial states, once an episode).
 
 Seeding: ``seed(s, rows)`` gives platoon b the generator
 ``gymnasium.utils.seeding.np_random(s + b)``, the one a ``PlatoonParallelEnv`` reset
-with seed s + b owns; later resets draw from it. So platoon b is bit for bit the
-independent env seeded s + b, episode after episode (tests/envs/test_batch.py).
+with seed s + b owns; later resets draw from it. So platoon b is exactly the
+independent env seeded s + b, episode after episode.
 
 Autoreset, written once (:meth:`PlatoonBatch.autoreset_step`) for both conventions:
 
-* ``AutoresetMode.NEXT_STEP`` (Gymnasium's default, :class:`platoon_env.envs.vector.PlatoonVectorEnv`):
-  the step after a platoon's episode ended ignores its inputs, resets it and returns its
-  first observation with reward 0 and both flags False;
+* ``AutoresetMode.NEXT_STEP`` (Gymnasium's default,
+  :class:`platoon_env.envs.vector.PlatoonVectorEnv`): the step after a platoon's
+  episode ended ignores its inputs, resets it and returns its first observation with
+  reward 0 and both flags False;
 * ``AutoresetMode.SAME_STEP`` (SB3, :class:`platoon_env.rl.vec_env.PlatoonSB3VecEnv`):
   a platoon whose episode ends in this step is reset at once; the returned observation
   is the next episode's first, the final one is in :attr:`Transition.final_obs`.

@@ -30,10 +30,9 @@ def joint_reward(r: NDArray[np.float64]) -> NDArray[np.float64]:
     """The reward of a centralised agent, sum_i r_i, from the followers' rewards
     r (..., N) in vehicle order: numpy's ``np.add.reduce`` over the last axis (its
     pairwise summation; the association of short rows varies between numpy versions).
-    A batch (B, N) gives, row by row, the bits of one platoon's (N,)
-    (tests/envs/test_vector.py), so that :class:`platoon_env.envs.vector.PlatoonVectorEnv` and
-    this env agree bit for bit; a contiguous reduction costs a fraction of a sum in
-    strict vehicle order at large B N.
+    A batch (B, N) gives, row by row, exactly the value of one platoon's (N,), so that
+    :class:`platoon_env.envs.vector.PlatoonVectorEnv` and this env agree exactly; a
+    contiguous reduction costs a fraction of a sum in strict vehicle order at large B N.
     """
     return np.add.reduce(r, axis=-1)
 

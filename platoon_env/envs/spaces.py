@@ -346,7 +346,7 @@ class ActionMap:
         exact32 = a.dtype == np.float32 and self._bound32
         c = np.clip(a, -bound, bound) if exact32 else np.clip(a, -bound, bound, dtype=np.float64)
         clipped = c != a
-        if self.scale != 1.0:  # (a product with 1.0 is the identity, bit for bit)
+        if self.scale != 1.0:  # a product with 1.0 is exact: skipping it saves a pass
             return np.multiply(c, self.scale, dtype=np.float64), clipped
         return c.astype(np.float64, copy=False), clipped
 
@@ -383,7 +383,7 @@ class ActionMap:
 
     def inputs_of(self, actions: Mapping[str, Any]) -> tuple[list[float], list[bool]]:
         """``inputs(from_dict(actions)[None])`` for one platoon, on Python floats: the
-        same checks and errors, the same bits (u = scale * min(max(a, -bound), bound)),
+        same checks and errors, identical values (u = scale * min(max(a, -bound), bound)),
         as lists (u (n,) [m/s^2], clipped (n,))."""
         a = self._values(actions)
         bound = self.bound

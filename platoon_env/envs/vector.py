@@ -17,8 +17,8 @@ dicts of (B, N) arrays, each with a (B,) boolean ``_key`` mask, as
 Seeding: ``reset(seed=s)`` gives platoon b its own generator
 ``gymnasium.utils.seeding.np_random(s + b)``, the one a ``CentralizedPlatoonEnv`` (or
 sub-env b of ``gym.make_vec(..., "sync")``) reset with seed s + b owns; later resets
-draw from it. So platoon b of a batch is bit for bit the independent env seeded s + b,
-episode after episode (tests/envs/test_vector.py).
+draw from it. So platoon b of a batch is exactly the independent env seeded s + b,
+episode after episode.
 
 The SB3 ``VecEnv`` (one sub-env per follower) is
 :class:`platoon_env.rl.vec_env.PlatoonSB3VecEnv` (importing this module needs neither
@@ -74,7 +74,8 @@ def _cleared(flags: Bools, rows: NDArray[np.intp]) -> Bools:
 
 
 class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
-    """B platoons, each one sub-env equal to :class:`~platoon_env.envs.centralized.CentralizedPlatoonEnv`.
+    """B platoons, each one sub-env equal to
+    :class:`~platoon_env.envs.centralized.CentralizedPlatoonEnv`.
 
     ## Action Space
     ``Box(-b, b, (B, N), float32)`` (b = 1 with ``action_scale="normalized"``, the
@@ -89,7 +90,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
     observations (:data:`platoon_env.core.sim.OBS_FIELDS`) in vehicle order.
 
     ## Rewards
-    (B,) float64: per platoon the sum over followers of their rewards, bit for bit
+    (B,) float64: per platoon the sum over followers of their rewards, exactly
     CentralizedPlatoonEnv's (:func:`platoon_env.envs.centralized.joint_reward`; return =
     -sum_i J_i).
 

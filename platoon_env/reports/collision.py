@@ -16,8 +16,8 @@ independently, from the multi-start L-BFGS best responses of
 residual of the realised inputs from :func:`baselines.collision.first_order_residual`.
 This module only wires library calls together; ``scripts/collision_report.py`` runs
 :func:`main`. Set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported (the script does):
-with OpenBLAS's threads on a busy machine scipy's L-BFGS-B/SLSQP on these small
-problems run ~50x slower.
+on these small problems scipy's L-BFGS-B/SLSQP spend their time waking OpenBLAS's
+threads, not computing.
 """
 
 from __future__ import annotations

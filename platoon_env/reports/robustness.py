@@ -5,7 +5,8 @@ closed-form bound. ``scripts/robustness.py`` (``--help``) runs it.
 A top-layer module, like :mod:`platoon_env.reports.reproduction`: it names policies through
 :func:`platoon_env.zoo.specs.make_policy` and takes the CACC transfer functions from
 ``baselines.classical``; every number comes from rollouts of the env
-(:func:`platoon_env.analysis.rollout.rollout`, metrics of :func:`platoon_env.analysis.evaluation.episode_metrics`).
+(:func:`platoon_env.analysis.rollout.rollout`, metrics of
+:func:`platoon_env.analysis.evaluation.episode_metrics`).
 
 **Sweeps** (:func:`sweep`): on each scenario (the paper example and ``leader_braking``,
 both on dt = 0.1 so that V2V messages go at 10 Hz, the ETSI CAM / SAE BSM rate), one

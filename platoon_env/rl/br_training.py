@@ -337,10 +337,11 @@ def evaluate_best_response(
     """J_i of the baseline, of the learned deviation and of the exact best response,
     per seed and as means over ``seeds``; gains are J_i(baseline) - J_i(...).
 
-    The baseline and its exact best response come from :func:`platoon_env.analysis.nashconv.nash_conv`
-    (its rollouts also give the predecessor effect a ``"strategy"`` learner sees); the
-    learned deviation is rolled out with :func:`platoon_env.analysis.rollout.rollout`. ``noise``
-    is the standard error of the mean learned gain over the seeds."""
+    The baseline and its exact best response come from
+    :func:`platoon_env.analysis.nashconv.nash_conv` (its rollouts also give the predecessor
+    effect a ``"strategy"`` learner sees); the learned deviation is rolled out with
+    :func:`platoon_env.analysis.rollout.rollout`. ``noise`` is the standard error of the
+    mean learned gain over the seeds."""
     seeds = [int(s) for s in seeds]
     others = _make_others(baseline, config)
     nc = nash_conv(config, others, seeds=seeds, keep_rollouts=True)

@@ -156,7 +156,7 @@ def baseline_pool(
     x0s, us = [], []
     for s in seeds:
         if open_loop:
-            # an open-loop plan sends exactly its input table (tests/rl/test_br_training.py)
+            # an open-loop plan sends exactly its input table: no rollout needed
             env = PlatoonParallelEnv(config)
             env.reset(seed=int(s))
             policy.reset(env)

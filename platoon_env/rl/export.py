@@ -41,7 +41,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ExportResult:
-    """What :func:`export_model` wrote and measured."""
+    """What :func:`export_model` wrote, and its check against the SB3 model."""
 
     path: Path
     source: Path

@@ -13,8 +13,8 @@ This module reads that file with numpy alone:
 * :func:`load_agent`: the agent as a joint policy (:class:`NumpyPolicy`), the same
   :class:`platoon_env.rl.sb3_policy.SB3Policy` wrapper (observation normalisation, features,
   action convention, ``reset``/``act``) with the numpy actor in place of the SB3 model,
-  so both give the same actions (``tests/rl/test_export.py``: within 1e-6 on 10^4+
-  observations);
+  so both give the same actions (:func:`platoon_env.rl.export.export_model` refuses to
+  write an export whose actions differ from SB3's by more than its ``tolerance``);
 * :func:`usable_export`: the ``.npz`` for a model path when it exists and was exported
   from that very zip (a retrained zip with an old ``.npz`` is *stale* and is not used).
 

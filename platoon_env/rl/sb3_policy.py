@@ -8,7 +8,8 @@ running mean and variance, frozen); the actor's deterministic action a in [-1, 1
 clipped and becomes the physical input u = action_bound * a (plain agent) or
 u = law(obs) + residual_scale * a (residual agent, :mod:`platoon_env.rl.agent_spec`), sent in
 whatever action convention the env uses. So the wrapper works in a plain PettingZoo
-loop, in :func:`platoon_env.analysis.evaluation.evaluate`, and in :mod:`platoon_env.analysis.nashconv`.
+loop, in :func:`platoon_env.analysis.evaluation.evaluate`, and in
+:mod:`platoon_env.analysis.nashconv`.
 
 A saved agent is a *bundle*: ``<stem>.zip`` (the SB3 model) and ``<stem>.json`` beside
 it (algorithm, action bound, ``agent``: the :class:`~platoon_env.rl.agent_spec.AgentSpec`,
