@@ -5,16 +5,18 @@ The package: :mod:`~platoon_env.bench.timing` (interleaved best-of-repeats),
 :mod:`~platoon_env.bench.references` (mpe2, VMAS, psutil, SB3, each imported or its
 ImportError kept), :mod:`~platoon_env.bench.steps` (the timed steps, the numpy floor, the
 RSS child), :mod:`~platoon_env.bench.speed` (targets, rows, tables, the speed suite),
-:mod:`~platoon_env.bench.nashconv_speed`; this module re-exports their public names and wires
-the suites to ``platoon-env bench``.
+:mod:`~platoon_env.bench.nashconv_speed`, :mod:`~platoon_env.bench.machine` (the CPU model
+and numpy's BLAS, printed with every speed report); this module re-exports their public
+names and wires the suites to ``platoon-env bench``.
 
 Suites (``platoon-env bench [SUITE] ...``; ``scripts/benchmark.py`` and
 ``scripts/bench_nashconv.py`` are wrappers of the first two):
 
-* (default) the speed benchmark, :func:`run_speed`. Prints, for this run on this machine,
-  a table of the references it could import (or the ImportError that kept each one
-  out), the ratios with their targets and "target met" / "missed" / "not measured", the
-  scaling in N and the raw rates behind the ratios:
+* (default) the speed benchmark, :func:`run_speed`. Prints, for this run on this machine
+  (its CPU model and numpy's BLAS build in the first line and in ``--json``), a table of
+  the references it could import (or the ImportError that kept each one out), the ratios
+  with their targets and "target met" / "missed" / "not measured", the scaling in N and
+  the raw rates behind the ratios:
 
   1. ``PlatoonParallelEnv`` (N = 4, ``paper_random``, batch of one, zero actions,
      resets included) env-steps/s against ``mpe2``'s ``simple_spread_v4`` parallel env
@@ -47,6 +49,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
+from platoon_env.bench.machine import blas_build, cpu_model
 from platoon_env.bench.nashconv_speed import add_nashconv_arguments, nashconv_config, run_nashconv
 from platoon_env.bench.references import REFERENCES, Reference, load_reference
 from platoon_env.bench.speed import (
@@ -80,8 +83,10 @@ __all__ = [
     "add_nashconv_arguments",
     "add_speed_arguments",
     "bench_main",
+    "blas_build",
     "breakdown",
     "core_blocks",
+    "cpu_model",
     "interleaved",
     "load_reference",
     "measure_rss",

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from platoon_env.bench.machine import blas_build, cpu_model
 from platoon_env.bench.references import BENCH_EXTRA, REFERENCES, _reference_list, load_reference
 from platoon_env.bench.steps import (
     breakdown,
@@ -82,6 +83,15 @@ def _load_average() -> str:
         return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except (AttributeError, OSError):  # not on every platform
         return "n/a"
+
+
+def header(budget: float, reps: int, quick: bool, cpu: str, blas: str) -> str:
+    """The report's first line: when, on what (CPU model, cores, Python, numpy and its
+    BLAS: the ratios depend on them) and with which timing settings."""
+    return (f"platoon_env benchmark -- {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, "
+            f"{cpu}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
+            f"numpy {np.__version__} (BLAS: {blas}); {budget:g} s x {reps} repeats per timing"
+            + (" (--quick)" if quick else "") + f"; load average {_load_average()}")
 
 
 def _fmt_ratio(r: float) -> str:
@@ -191,11 +201,8 @@ def run_speed(args: argparse.Namespace) -> int:
     required = list(dict.fromkeys([*args.require, *(BENCH_EXTRA if args.strict else ())]))
 
     refs = {name: load_reference(name) for name in REFERENCES}
-    print(f"platoon_env benchmark -- {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, "
-          f"{os.cpu_count()} CPU cores, Python {platform.python_version()}, "
-          f"numpy {np.__version__}; {budget:g} s x {reps} repeats per timing"
-          + (" (--quick)" if args.quick else "") + f"; load average {_load_average()}",
-          flush=True)
+    cpu, blas = cpu_model(), blas_build()
+    print(header(budget, reps, args.quick, cpu, blas), flush=True)
     print()
     print("References (imported in this run; a missing one is not measured):")
     print()
@@ -210,6 +217,9 @@ def run_speed(args: argparse.Namespace) -> int:
         return 1
 
     raw: dict[str, Any] = {"budget_s": budget, "repeats": reps,
+                           "cpu_model": cpu, "cpu_count": os.cpu_count(),
+                           "machine": platform.machine(), "numpy": np.__version__,
+                           "blas": blas,
                            "references": {n: r.status for n, r in refs.items()}}
     rows: list[Row] = []
     profiles: list[str] = []

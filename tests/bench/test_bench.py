@@ -84,6 +84,8 @@ def test_quick_prints_every_row_with_finite_figures(
                 "scaling_per_vehicle_cost_spread", "rss_mb"):
         values = _positive_numbers(raw[key])
         assert values and all(math.isfinite(v) and v > 0 for v in values), key
+    assert raw["cpu_model"] == bench.cpu_model() and raw["blas"] == bench.blas_build()
+    assert f"{raw['cpu_model']}, " in out and f"(BLAS: {raw['blas']})" in out
     done = [r for r in raw["rows"] if r["verdict"] != "not measured"]
     assert done and all(math.isfinite(r["value"]) and r["value"] > 0 for r in done)
 
@@ -178,6 +180,42 @@ def test_mpe2_names_newest_first_then_fallback(monkeypatch: pytest.MonkeyPatch) 
     ref = bench.load_reference("mpe2")
     assert not ref.available
     assert "has none of simple_spread_v4, simple_spread_v3" in ref.error
+
+
+def test_machine_helpers_name_the_cpu_and_blas(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CPU model and numpy's BLAS are non-empty strings and open the report (its
+    header line), without timing anything; both survive a missing /proc/cpuinfo and a
+    numpy whose ``show_config`` has no ``mode`` (numpy < 1.26)."""
+    from platoon_env.bench import machine, speed
+
+    cpu, blas = bench.cpu_model(), bench.blas_build()
+    assert isinstance(cpu, str) and cpu.strip() and isinstance(blas, str) and blas.strip()
+    line = speed.header(0.25, 3, True, cpu, blas)
+    assert line.startswith("platoon_env benchmark -- ") and "\n" not in line
+    assert f", {cpu}, " in line and f"(BLAS: {blas})" in line and "(--quick)" in line
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: GenuineIntel\n"
+                    "model name\t: Intel(R) Xeon(R)  CPU @ 2.20GHz\n")
+    assert machine.cpu_model(str(info)) == "Intel(R) Xeon(R) CPU @ 2.20GHz"
+    assert machine.cpu_model(str(tmp_path / "absent")).strip()
+
+    def old_show_config() -> None:  # numpy < 1.26: no mode (mode="dicts": TypeError)
+        raise AssertionError("printed to stdout: must never be called without mode")
+
+    legacy = types.SimpleNamespace(blas_opt_info={},
+                                   blas_ilp64_opt_info={"libraries": ["openblas64_"] * 2})
+    monkeypatch.setattr(machine.np, "show_config", old_show_config)
+    monkeypatch.setattr(machine.np, "__config__", legacy)
+    assert machine.blas_build().startswith("openblas64_ (numpy blas_ilp64_opt_info")
+    monkeypatch.setattr(machine.np, "__config__", types.SimpleNamespace())
+    assert machine.blas_build() == "unknown"
+    meson = {"Build Dependencies": {"blas": {
+        "name": "openblas", "found": True, "version": "0.3.21",
+        "openblas configuration": "OpenBLAS 0.3.21  DYNAMIC_ARCH  Zen MAX_THREADS=2"}}}
+    monkeypatch.setattr(machine.np, "show_config", lambda mode="stdout": meson)
+    assert machine.blas_build() == "openblas 0.3.21 (DYNAMIC_ARCH Zen MAX_THREADS=2)"
 
 
 def test_floor_and_timing_helpers() -> None:
