@@ -318,7 +318,7 @@ def run_speed(args: argparse.Namespace) -> int:
             "ms_per_step": {n: 1e3 * t for n, t in sweeps[sb].items()},
             "ns_per_vehicle_step": {n: 1e9 * c for n, c in per_vehicle.items()},
             "per_vehicle_cost_spread": row.value}
-        if i == 0:  # the target's batch, under the keys of earlier runs too
+        if i == 0:  # the target's batch, also under the flat keys of a one-batch record
             raw["scaling_batch"] = sb
             raw["scaling_ms_per_step"] = {n: 1e3 * t for n, t in sweeps[sb].items()}
             raw["scaling_vehicle_steps_per_s"] = {n: 1 / c for n, c in per_vehicle.items()}

@@ -182,7 +182,7 @@ class PlatoonConfig:
         v2v_delay: delay of every V2V message, in env steps d >= 0 (a message sent at
             step k is received at step k + d; with ``dt``, d dt seconds;
             :func:`platoon_env.core.information.delay_steps` rounds a delay in seconds to the
-            grid). Default 0: today's link (the predecessor's input of the previous
+            grid). Default 0: the perfect link (the predecessor's input of the previous
             step).
         packet_loss: probability p in [0, 1] that a V2V message is lost (independent
             Bernoulli draws per receiving link and step, from the env's generator); a
@@ -432,7 +432,7 @@ class PlatoonConfig:
     @property
     def imperfect_information(self) -> bool:
         """True when some information option (sensor noise, V2V delay or loss, topology)
-        differs from its default, i.e. the observation is not today's perfect one."""
+        differs from its default, i.e. the observation is not the perfect-information one."""
         return (
             any(s > 0 for s in self.sensor_noise)  # type: ignore[union-attr]
             or self.v2v_delay != 0

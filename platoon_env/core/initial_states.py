@@ -4,7 +4,7 @@ batch of one) or from one generator per platoon (:func:`sample_initial_states_pe
 the batched envs, so that platoon b draws what the env owning its generator draws).
 numpy only; starts given by the caller are checked by
 :func:`platoon_env.envs.batch.check_initial_states`. Both are re-exported by
-:mod:`platoon_env.core.sim`, where they were defined before.
+:mod:`platoon_env.core.sim`.
 
 The distribution: mean ``config.x0``; each follower's (p, v, a) gets independent
 N(0, sigma^2) noise, sigma = ``config.init_noise``; a draw where the order is broken or a

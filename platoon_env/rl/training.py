@@ -79,9 +79,8 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         "batch_size": 3200,
         "n_epochs": 10,
         # The undiscounted return is -J_i. With the LQ potential and a residual actor,
-        # gamma = 0.99, lambda = 0.95 keeps the correction improving; the plain PPO
-        # recipe of 0.1.0 used 0.9 / 0.9, which drifts a residual actor away from its
-        # law (docs/rl.md, "What we tried").
+        # gamma = 0.99, lambda = 0.95 keeps the correction improving; gamma = lambda =
+        # 0.9 drifts a residual actor away from its law (docs/rl.md, "What we tried").
         "gamma": 0.99,
         "gae_lambda": 0.95,
         "learning_rate": 3e-4,
