@@ -37,8 +37,8 @@ def test_every_dependency_declares_a_floor() -> None:
         for r in reqs:
             floors.floor(r)  # raises for a requirement without name>=version
     pins = dict(c.split("==") for c in floors.constraints(ROOT / "pyproject.toml"))
-    assert {"numpy", "scipy", "gymnasium", "pettingzoo", "matplotlib", "pytest",
-            "pytest-xdist", "hypothesis"} == set(pins)
+    assert {"numpy", "scipy", "gymnasium", "pettingzoo", "array-api-compat", "matplotlib",
+            "pytest", "pytest-xdist", "hypothesis"} == set(pins)
     # the Python floor is no lower than the floors' own (pettingzoo 1.27 needs 3.10)
     assert project["requires-python"] == ">=3.10"
     assert min(floors.PYTHONS) == (3, 10)
