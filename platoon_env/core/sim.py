@@ -1,17 +1,20 @@
 """The batched functional core: reset, step, observe. numpy only; no Python loop over
 vehicles or platoons. Every env in this package (the PettingZoo ParallelEnv, the
-Gymnasium views, the vector envs) is a thin adapter over these functions; the
-ParallelEnv is a batch of one.
+Gymnasium views, the vector envs) is a thin adapter over these functions.
 
-:func:`step_observe` + :func:`observation` (the batched adapters) are bit for bit
-:func:`step` then :func:`observe` (tests/core/test_sim.py): one pass shares the component
-differences and the free-response prediction between the step, the observation and the
-shaping potential, on flat per-vehicle rows, in blocks of platoons that stay in the
-cache (:data:`STEP_BLOCK_VEHICLES`). The ParallelEnv of a small platoon steps the same
-equations, in the same order, on the Python floats of one platoon instead
-(:mod:`platoon_env.core.sim_scalar`: ``one_step``, ``one_fields``, ``one_observation``; the
-same bits, tests/core/test_sim_scalar.py, tests/envs/test_parallel.py), where these functions would spend
-their time in the overhead of ~60 numpy calls on arrays of five numbers.
+The step is an optimisation of the reference step :func:`platoon_env.core.step.step`
+(the physics and the PI increments written once, readably), parity-tested against
+core.step. It trades readability for one fused pass of numpy calls over the whole batch:
+flat per-vehicle rows, scratch reused between steps, the terms summed in the order of the
+reference's equations so that the states and PI terms come out as its own.
+:func:`step_observe` + :func:`observation` (the batched adapters) equal :func:`step` then
+:func:`observe` bit for bit: one pass shares the component differences and the
+free-response prediction between the step, the observation and the shaping potential,
+in blocks of platoons that stay in the cache (:data:`STEP_BLOCK_VEHICLES`). The
+ParallelEnv of a small platoon (N <= 32) steps the same equations, in the same order, on
+the Python floats of one platoon instead (:mod:`platoon_env.core.sim_scalar`), where these
+functions would spend their time in the overhead of ~60 numpy calls on arrays of a few
+numbers.
 
 Shapes: B platoons, N followers, N+1 vehicles (leader at index 0), K = T/dt steps.
 
@@ -294,15 +297,11 @@ def init(model: Model, x0: F64) -> SimState:
 #: fields it casts to float32 (a scratch of one block, :func:`step_observe`) stay in the
 #: cache between passes (about 300 bytes a vehicle: 20 MB for a block, within this
 #: machine's 32 MB L3) instead of streaming from memory in every pass. Every operation in
-#: a block is elementwise per vehicle or per platoon, so the blocks change no bit
-#: (tests/core/test_sim.py, tests/envs/test_vector.py); what reduces over the three components (the
-#: terminal cost's einsum) runs on the whole batch after the blocks. Measured here (the
-#: core, step_observe with the observations, of a stepped state, B = 256, zero inputs;
-#: bench.interleaved, best of 3-5 repeats of 1 s, wall time on this shared 2-core
-#: machine; ns a vehicle-step, blocks of 16384 / 32768 / 65536 / 131072 vehicles):
-#: N = 1024: 24.4-25.2 / 23.3-24.3 / 23.7-24.9 / 27.7-29.4; N = 4096: 24.6-26.3 /
-#: 23.3-25.0 / 23.5-25.0 / 26.7-29.6 (32768 and 65536 within the noise; in one block,
-#: before the fields' scratch, 33); below 98304 vehicles a step is one block.
+#: a block is elementwise per vehicle or per platoon, so the blocks change no bit; what
+#: reduces over the three components (the terminal cost's einsum) runs on the whole batch
+#: after the blocks. Much smaller blocks pay numpy's per-call overhead once a block, much
+#: larger ones fall out of the cache (:func:`platoon_env.bench.core_blocks` compares the
+#: default with one block); below 98304 vehicles a step is one block.
 STEP_BLOCK_VEHICLES = 65536
 
 
@@ -310,9 +309,13 @@ def step(model: Model, state: SimState, u_followers: F64, *,
          block_vehicles: int | None = None) -> StepResult:
     """Advance B platoons by one step of length dt under inputs u_followers (B, N) [m/s^2].
 
+    :func:`platoon_env.core.step.step` and :func:`~platoon_env.core.step.reward` of a
+    batch, with the episode's bookkeeping (gaps, collisions, termination), optimised as
+    one fused pass over the batch; parity-tested against core.step.
+
     Pure: ``state`` is not modified. Inputs must already be finite and inside the
     action bound (the adapters validate and clip). ``block_vehicles``: vehicles per block
-    (default :data:`STEP_BLOCK_VEHICLES`; the same bits for any value).
+    (default :data:`STEP_BLOCK_VEHICLES`; the result does not depend on it).
     """
     return _step(model, state, np.asarray(u_followers, dtype=float), None, block_vehicles, None)
 
@@ -333,14 +336,14 @@ def step_observe(
     (12, B (N+1)) float64 on the flat vehicle axis (for :func:`observation`; None with
     ``observations``, below, unless the reward is shaped): one pass
     shares the component differences between the observation and the errors, and the
-    free-response prediction between the observation and the shaping potential. The
-    same bits as ``step`` followed by ``observe``.
+    free-response prediction between the observation and the shaping potential. Equal,
+    bit for bit, to ``step`` followed by ``observe``.
 
     ``out``: a buffer from :func:`fields_buffer` to fill (its constant rows are written
     once, there), else a new one. ``block_vehicles``: as :func:`step`.
     ``observations``: a (B, N, 12) float32 array to fill, block by block, with the
     perfect-information observations of the new state (what :func:`observation` makes
-    of the fields without an information state; the same bits). Then, unless the reward
+    of the fields without an information state, bit for bit). Then, unless the reward
     is shaped (its potential is computed from the fields of the whole batch), nothing
     reads the float64 fields after their block has cast them: each block computes them
     in one scratch of a block (:func:`_scratch`, not 96 bytes a vehicle written to
@@ -482,7 +485,10 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
 def _step_block(model: Model, state: SimState, u_followers: F64, k_new: NDArray[np.int64],
                 k0: int | None, X: F64, o: _StepOut, c: _FlatCoefficients, V: _Views | None,
                 obs: NDArray[np.float32] | None, scratch: bool, whole: bool) -> None:
-    """The elementwise part of :func:`step` for one block of platoons: ``state``,
+    """The elementwise part of :func:`step` for one block of platoons: the state update
+    and PI increments of :func:`platoon_env.core.step.step`, traded for one fused numpy
+    pass over the block's flat rows into preallocated outputs (parity-tested against
+    core.step). ``state``,
     ``u_followers``, ``k_new`` (the steps after this one) are the block's rows; ``X``
     (3, B, N+1) (the new states' component rows, :func:`_propagate`), ``o`` (``u``
     already filled), the observation fields' :func:`_views` ``V`` (or None; a block's
@@ -567,8 +573,9 @@ class _FlatCoefficients(NamedTuple):
 
 
 def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
-    """:func:`platoon_env.core.dynamics.propagate` on the flat (B (N+1),) vehicle axis, the
-    same arithmetic in the same order::
+    """The zero-order-hold update of :func:`platoon_env.core.step.step` on the flat
+    (B (N+1),) vehicle axis, traded for six numpy calls on whole rows written into ``O``;
+    the same arithmetic in the same order::
 
         p' = ((p + dt v) + pa a) + pu u,   v' = (v + va a) + vu u,   a' = aa a + au u
 

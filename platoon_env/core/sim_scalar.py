@@ -1,21 +1,21 @@
-"""One platoon on Python floats: the batched core's equations (:mod:`platoon_env.core.sim`)
-for the PettingZoo ParallelEnv of a small platoon.
+"""One platoon on Python floats: the reference step (:func:`platoon_env.core.step.step`)
+and the batched core's bookkeeping (:mod:`platoon_env.core.sim`) for the PettingZoo
+ParallelEnv of a small platoon (N <= 32).
 
-A ParallelEnv steps one platoon of a few vehicles: there the batched functions of
-:mod:`platoon_env.core.sim` cost their ~60 numpy calls on arrays of 4-5 numbers, ~1 us each,
-whatever they compute. The functions here are the same equations, operation for
-operation in the same order, on Python floats (IEEE doubles as numpy's, so the same bits:
-tests/envs/test_parallel.py and tests/core/test_sim_scalar.py compare them with the batched functions on
-random steps of configs covering every option). What only numpy computes in a given
-order (the terminal cost's einsum, the information model) is still computed by the
-batched functions.
+An optimisation of core.step, parity-tested against core.step: Python floats for
+N <= 32, where the batched functions' ~60 numpy calls on arrays of 4-5 numbers cost more
+(~1 us each, whatever they compute) than the arithmetic. The functions here are the
+batched core's equations, operation for operation in the same order, on Python floats
+(IEEE doubles, as numpy's), so their results equal the batched functions' bit for bit.
+What only numpy computes in a given order (the terminal cost's einsum, the information
+model) is still computed by the batched functions.
 
 :func:`one_step`, :func:`one_fields`, :func:`one_observation` and
-:func:`one_global_state` are :func:`platoon_env.core.sim.step`, :func:`~platoon_env.core.sim.observe`
-and :func:`~platoon_env.core.sim.global_state` of one platoon (:class:`OneState`, the
-:class:`~platoon_env.core.sim.SimState` of a batch of one without its batch axis:
-:func:`one_state`, :func:`batch_of_one`). Shapes: N followers, N+1 vehicles (leader at
-index 0).
+:func:`one_global_state` are :func:`platoon_env.core.sim.step`,
+:func:`~platoon_env.core.sim.observe` and :func:`~platoon_env.core.sim.global_state` of one
+platoon (:class:`OneState`: a :class:`~platoon_env.core.sim.SimState` holding a single
+platoon, B = 1, without its batch axis; :func:`one_state` and :func:`batch_of_one`
+convert). Shapes: N followers, N+1 vehicles (leader at index 0).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ class OneState(NamedTuple):
 
 
 def one_state(state: SimState) -> OneState:
-    """The :class:`OneState` of a batch of one."""
+    """The :class:`OneState` of a :class:`SimState` that holds one platoon (B = 1)."""
     x = state.x[0]
     return OneState(
         x[:, 0].tolist(), x[:, 1].tolist(), x[:, 2].tolist(), int(state.k[0]),
@@ -130,7 +130,11 @@ def one_observation(model: Model, one: OneState, fields: list[list[float]],
 def one_step(model: Model, one: OneState, u_followers: list[float]
              ) -> tuple[OneState, list[float], bool, list[list[float]]]:
     """:func:`~platoon_env.core.sim.step` of one platoon on floats: (the new state, its rewards
-    (N,), terminated, the new state's :func:`one_fields`). Truncation is never set here."""
+    (N,), terminated, the new state's :func:`one_fields`). Truncation is never set here.
+
+    An optimisation of :func:`platoon_env.core.step.step` (parity-tested against core.step):
+    list comprehensions on Python floats instead of ~60 numpy calls on arrays of N+1
+    numbers."""
     cfg = model.config
     c = _floats(model)
     dt = cfg.dt
