@@ -173,7 +173,7 @@ class InfoModel:
 
 def info_model(model: Model) -> InfoModel:
     """The :class:`InfoModel` of a model's config (cached on the model)."""
-    out: InfoModel | None = model.cache.get("information")
+    out: InfoModel | None = model.cache.information
     if out is not None:
         return out
     cfg = model.config
@@ -195,7 +195,7 @@ def info_model(model: Model) -> InfoModel:
     )
     for a in (out.sigma, out.source, out.remote_spacing, out.same_link):
         a.setflags(write=False)
-    model.cache["information"] = out
+    model.cache.information = out
     return out
 
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 import functools
 import threading
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,15 +42,80 @@ from platoon_env.core import dynamics
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.dynamics import StepCoefficients, expA, lag_entries, step_coefficients
 
-__all__ = ["MODEL_MEMORY_BUDGET", "Model", "estimated_model_bytes", "make_model", "model_of"]
+__all__ = [
+    "MODEL_MEMORY_BUDGET",
+    "FloatConstants",
+    "Model",
+    "ModelCache",
+    "ThreadScratch",
+    "estimated_model_bytes",
+    "make_model",
+    "model_of",
+]
 
 F64 = NDArray[np.float64]
-_THREAD_CACHE = "per_thread"  # Model.cache's key of the threading.local of thread_cache
 
 
 def _read_only(*arrays: NDArray[Any]) -> None:
     for a in arrays:
         a.setflags(write=False)
+
+
+class FloatConstants(NamedTuple):
+    """A model's per-vehicle constants as Python floats (:attr:`Model.floats`), for the
+    code that steps one platoon on floats (:mod:`platoon_env.core.sim_scalar`) and the
+    leader's input of the batched step, where a numpy scalar operand costs a conversion
+    at every use."""
+
+    pa: list[float]  # (N+1,) step coefficients, leader first
+    va: list[float]
+    aa: list[float]
+    pu: list[float]
+    vu: list[float]
+    au: list[float]
+    spacing: list[float]  # (N,) d_i [m]
+    safe: list[float]  # (N,) r_i [m]
+    shift: list[float]  # (N,) d_i - r_i [m], as game.collision_term forms it
+    mu: list[float]  # (N,)
+    leader_u: list[float]  # (K,) [m/s^2]
+    gidx: list[int]  # (N+1,) lag group of each vehicle
+    static: list[list[float]]  # (N, 3) omega, mu, tau
+
+
+@dataclass(eq=False)
+class ThreadScratch:
+    """What one thread's steps of a model reuse (:meth:`Model.thread_cache`), by block
+    size B (platoons): the step coefficients tiled for B platoons with their scratch
+    arrays, and views of a scratch observation-fields buffer of B platoons (both built
+    and read by :mod:`platoon_env.core.sim`, whose types they are)."""
+
+    coefficients: dict[int, Any] = field(default_factory=dict)
+    fields: dict[int, Any] = field(default_factory=dict)
+
+
+@dataclass(eq=False)
+class ModelCache:
+    """What a :class:`Model` derives on first use and may share between threads (the
+    read-only tables). Every field is derived from the model: pickling and copying a
+    model start an empty one."""
+
+    #: Gamma_ab(k0) of :meth:`Model.gamma`, by (time_model, a, b, k0)
+    gamma: dict[tuple[str, int, int, int], F64] = field(default_factory=dict)
+    #: :meth:`Model.psi_remaining`, by lag group
+    psi_remaining: dict[int, F64] = field(default_factory=dict)
+    #: the batched step's free-response table (:mod:`platoon_env.core.sim`)
+    free_table: tuple[list[F64], list[F64]] | None = None
+    #: the batched step's per-vehicle constants tiled over B platoons, by B
+    tiles: dict[int, Any] = field(default_factory=dict)
+    #: the information model of the config (:mod:`platoon_env.core.information`)
+    information: Any = None
+    #: one :class:`ThreadScratch` per thread (:meth:`Model.thread_cache`)
+    per_thread: threading.local = field(default_factory=threading.local)
+
+    def __reduce__(self) -> tuple[type[ModelCache], tuple[()]]:
+        # pickle and deepcopy: a copy starts empty (it is rebuilt on use, and a
+        # threading.local cannot be copied)
+        return (ModelCache, ())
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,29 +138,36 @@ class Model:
     n_steps: int  # K = T / dt
     group_tau: F64  # (n_g,) distinct engine lags [s], leader included
     gidx: NDArray[np.int64]  # (N+1,) lag group of each vehicle
-    cache: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
+    cache: ModelCache = field(default_factory=ModelCache, compare=False, repr=False)
 
-    def __getstate__(self) -> dict[str, Any]:
-        # pickle and deepcopy: the cache is derived (rebuilt on use) and may hold a
-        # threading.local (thread_cache), which neither can copy
-        state = self.__dict__.copy()
-        state["cache"] = {}
-        return state
-
-    def thread_cache(self) -> dict[Any, Any]:
-        """A cache of this model private to the calling thread, for what two threads
-        using the same model must not share (the step's scratch arrays,
-        :func:`platoon_env.core.sim._scratch`). Its entries are freed with their thread (a
-        ``threading.local``), where entries keyed by thread id would stay, one set per
-        thread that ever used the model."""
-        local = self.cache.get(_THREAD_CACHE)
-        if local is None:
-            local = self.cache.setdefault(_THREAD_CACHE, threading.local())
+    def thread_cache(self) -> ThreadScratch:
+        """The :class:`ThreadScratch` of this model private to the calling thread, for
+        what two threads using the same model must not share (the step's scratch
+        arrays). It is freed with its thread (a ``threading.local``), where entries keyed
+        by thread id would stay, one set per thread that ever used the model."""
+        local = self.cache.per_thread
         try:
-            out: dict[Any, Any] = local.cache
+            out: ThreadScratch = local.scratch
         except AttributeError:
-            out = local.cache = {}
+            out = local.scratch = ThreadScratch()
         return out
+
+    @functools.cached_property
+    def floats(self) -> FloatConstants:
+        """The per-vehicle constants as Python floats (:class:`FloatConstants`)."""
+        co = self.coeffs
+        return FloatConstants(
+            pa=co.pa.tolist(), va=co.va.tolist(), aa=co.aa.tolist(),
+            pu=co.pu.tolist(), vu=co.vu.tolist(), au=co.au.tolist(),
+            spacing=self.spacing.tolist(),
+            safe=self.safe.tolist(),
+            shift=(np.asarray(self.spacing, dtype=float)
+                   - np.asarray(self.safe, dtype=float)).tolist(),
+            mu=self.mu.tolist(),
+            leader_u=self.leader_u.tolist(),
+            gidx=self.gidx.tolist(),
+            static=self.obs_static.tolist(),
+        )
 
     # ------------------------------------------------------------ scalars
     @property
@@ -212,8 +284,9 @@ class Model:
     def gamma(self, a: int, b: int, k0: int, time_model: str) -> F64:
         """Gamma_ab(k0) of the module docstring, (3, 3), for ``time_model`` in
         {"discrete", "continuous"}; cached."""
+        table = self.cache.gamma
         key = (time_model, a, b, k0)
-        out: F64 | None = self.cache.get(key)
+        out = table.get(key)
         if out is not None:
             return out
         if time_model == "discrete":
@@ -227,21 +300,20 @@ class Model:
             s = (self.n_steps - k0) * self.dt
             out = dynamics.gramian_batch(self.group_tau[a], self.group_tau[b], np.array([s]))[0]
         out.setflags(write=False)
-        if len(self.cache) > 100_000:
-            self.cache.clear()
-        self.cache[key] = out
+        if len(table) > 100_000:
+            table.clear()
+        table[key] = out
         return out
 
     def psi_remaining(self, g: int) -> F64:
         """Psi_g(T - t_k0) for every k0 = 0..K, (K+1, 3, 3): computed once, on first use
         (so that continuous-time re-solves only look it up)."""
-        key = ("psi_remaining", g)
-        out: F64 | None = self.cache.get(key)
+        out = self.cache.psi_remaining.get(g)
         if out is None:
             s = (self.n_steps - np.arange(self.n_steps + 1, dtype=float)) * self.dt
             out = self.psi_table(g, np.asarray(s, dtype=float))
             out.setflags(write=False)
-            self.cache[key] = out
+            self.cache.psi_remaining[g] = out
         return out
 
     def psi_table(self, g: int, s: F64) -> F64:
@@ -255,7 +327,8 @@ class Model:
         once per lag group) and G (N+1, K, 3), G[i, k] = Ad_i^{K-1-k} Bd_i by
         :func:`dynamics.reachability` (Ad multiplied out step by step; :attr:`G` is the
         closed form, per group, and differs in the last bits). The horizon [k0, K) uses
-        G[:, k0:]. Used by ``baselines.collision``, which was validated with these."""
+        G[:, k0:]. ``baselines.collision`` solves on these tables, so that its results do
+        not depend on which form of G a caller built."""
         Ad, Bd = dynamics.zoh(self.group_tau, self.dt)
         G = dynamics.reachability(Ad, Bd, self.n_steps)
         out = (Ad[self.gidx], Bd[self.gidx], G[self.gidx])

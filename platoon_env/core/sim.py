@@ -45,7 +45,7 @@ from platoon_env.core.initial_states import (  # noqa: F401  (re-exported: sim's
     sample_initial_states,
     sample_initial_states_per_platoon,
 )
-from platoon_env.core.model import Model
+from platoon_env.core.model import Model, ThreadScratch
 
 F64 = NDArray[np.float64]
 OBS_DIM = 12
@@ -169,13 +169,13 @@ def _free_table(model: Model) -> tuple[list[F64], list[F64]]:
     """Per step k <= K: s = T - t_k (0 at K) as a 0-d array (numpy converts a Python
     float operand at every call) and the coefficients c_r of :func:`_scaled_accelerations`
     as (3, 1, 1) (one lag) or (3, 1, N+1) columns (cached)."""
-    out: tuple[list[F64], list[F64]] | None = model.cache.get("free_table")
+    out = model.cache.free_table
     if out is None:
         K, cfg = model.n_steps, model.config
         out = ([np.array(cfg.horizon - cfg.dt * k if k < K else 0.0) for k in range(K + 1)],
                [c[:, :1, None] if model.n_groups == 1
                 else c[:, model.gidx][:, None, :] for c in model.free_group])
-        model.cache["free_table"] = out
+        model.cache.free_table = out
     return out
 
 
@@ -229,7 +229,7 @@ def _free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
     B, n1 = x.shape[0], x.shape[1]
     d = np.empty((9, B * n1))  # rows 0-8 of the observation fields (:func:`_predict`)
     s = _state_differences(model, x, k, _uniform_step(k), d)
-    np.subtract(d[0], _tiled(model, B)["spacing"], out=d[0])
+    np.subtract(d[0], _tiled(model, B).spacing, out=d[0])
     _predict(_views(d, B, n1), s)
     return _followers(d[3:6], B, n1)
 
@@ -246,7 +246,10 @@ def free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
     return _free_errors(model, np.asarray(x, dtype=float), np.asarray(k, dtype=np.int64))
 
 
-def _terminal_cost(model: Model, y: F64) -> F64:
+def terminal_cost(model: Model, y: F64) -> F64:
+    """omega_i |y_i|^2, plus c_i(y_i) in the "terminal" collision mode, (B, N), at the
+    errors y (B, N, 3): the cost paid at T, and minus the shaping potential at the
+    free-response errors (module docstring)."""
     cost = game.terminal_error_cost(y, model.omega)
     if model.config.collision_avoidance == "terminal":
         cost = cost + game.collision_term(
@@ -256,7 +259,7 @@ def _terminal_cost(model: Model, y: F64) -> F64:
 
 
 def _potential(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
-    return -_terminal_cost(model, _free_errors(model, x, k))
+    return -terminal_cost(model, _free_errors(model, x, k))
 
 
 def init(model: Model, x0: F64) -> SimState:
@@ -361,7 +364,7 @@ def fields_buffer(model: Model, B: int) -> F64:
     """A (12, B (N+1)) float64 buffer for the observation fields of B platoons, with the
     per-vehicle constants (fields 9-11: omega, mu, tau) already in place."""
     F = np.empty((OBS_DIM, B * (model.n_followers + 1)))
-    F[9:12] = _tiled(model, B)["static"]
+    F[9:12] = _tiled(model, B).static
     return F
 
 
@@ -372,12 +375,14 @@ def _scratch(model: Model, B: int, fields: bool) -> tuple[_FlatCoefficients, _Vi
     :meth:`~platoon_env.core.model.Model.thread_cache`: no large array allocated a step; what
     its scratch slots hold is never read)."""
     cache = model.thread_cache()
-    key = ("scratch_fields", B)
-    if fields and key not in cache:
-        F = fields_buffer(model, B)
-        F[:9] = 0.0
-        cache[key] = _views(F, B, model.n_followers + 1)
-    return _coefficients(model, B, cache), cache[key] if fields else None
+    V: _Views | None = None
+    if fields:
+        V = cache.fields.get(B)
+        if V is None:
+            F = fields_buffer(model, B)
+            F[:9] = 0.0
+            V = cache.fields[B] = _views(F, B, model.n_followers + 1)
+    return _coefficients(model, B, cache), V
 
 
 class _StepOut(NamedTuple):
@@ -414,7 +419,7 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
         any_end = k0 + 1 >= K
         if any_end:
             ends[::2] = True  # terminated, and done (= terminated, set again below)
-        u[:, 0] = _floats(model).leader_u[min(k0, K - 1)]
+        u[:, 0] = model.floats.leader_u[min(k0, K - 1)]
     u[:, 1:] = u_followers
     X = np.empty((3, B, n1))  # the new state's position, velocity, acceleration rows
     x_new = X.transpose(1, 2, 0)  # (B, N+1, 3), see _propagate
@@ -460,12 +465,12 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
         if F is None:
             phi = _potential(model, x_new, k_new)
         else:  # the prediction is observation fields 3-5
-            phi = -_terminal_cost(model, _followers(F[3:6], B, n1))
+            phi = -terminal_cost(model, _followers(F[3:6], B, n1))
         reward = reward + phi - state.potential
     else:
         phi = state.potential
         if any_end:
-            reward = reward - np.where(terminated[:, None], _terminal_cost(model, y_new), 0.0)
+            reward = reward - np.where(terminated[:, None], terminal_cost(model, y_new), 0.0)
 
     # T is part of the game (the terminal cost is paid at T, time to go is observed):
     # reaching it terminates the episode, it never truncates it (docs/env.md, Episode End)
@@ -603,17 +608,16 @@ def _propagate(x: F64, u: F64, O: F64, c: _FlatCoefficients) -> None:
     np.add(O, np.multiply(c.u_rows, u.reshape(-1), out=T), out=O)  # + pu u, + vu u, + au u
 
 
-def _coefficients(model: Model, B: int, cache: dict[Any, Any]) -> _FlatCoefficients:
+def _coefficients(model: Model, B: int, cache: ThreadScratch) -> _FlatCoefficients:
     """The step coefficients of :func:`_propagate` for a block of B, with its scratch
     (cached in ``cache``, the model's :meth:`~platoon_env.core.model.Model.thread_cache`)."""
-    key = ("flat_coeffs", B)
-    c: _FlatCoefficients | None = cache.get(key)
+    c: _FlatCoefficients | None = cache.coefficients.get(B)
     if c is None:
         co, n1 = model.coeffs, model.n_followers + 1
         T = np.zeros((3, B * n1))
         scratch = (T, T[:2], (T[0], T[1]), T.reshape(3, B, n1),
                    (T.reshape(-1)[:-1], T.reshape(-1)[1:]),
-                   np.zeros((B, n1 - 1)), _tiled(model, B)["safe_followers"])
+                   np.zeros((B, n1 - 1)), _tiled(model, B).safe_followers)
         neg_dt = np.array(-model.config.dt)
         if all(bool(np.all(a == a[0])) for a in co[1:]):  # one lag: its floats
             c = _FlatCoefficients(np.array(co.dt), neg_dt, np.array(co.aa[0], dtype=float),
@@ -626,28 +630,35 @@ def _coefficients(model: Model, B: int, cache: dict[Any, Any]) -> _FlatCoefficie
 
             c = _FlatCoefficients(np.array(co.dt), neg_dt, np.tile(co.aa, B),
                                   tile(co.pa, co.va), tile(co.pu, co.vu, co.au), *scratch)
-        cache[key] = c
+        cache.coefficients[B] = c
     return c
 
 
-def _tiled(model: Model, B: int) -> dict[str, F64]:
+class _Tiles(NamedTuple):
+    """A model's per-vehicle constants tiled over B platoons (:func:`_tiled`)."""
+
+    spacing: F64  # (B (N+1),) d_i, 0 in the leader's slot [m]
+    safe: F64  # (B (N+1),) r_i, 0 in the leader's slot [m]
+    safe_followers: F64  # (B, N) r_i [m]
+    static: F64  # (3, B (N+1)) omega, mu, tau, 0 in the leader's slot
+
+
+def _tiled(model: Model, B: int) -> _Tiles:
     """Per-vehicle constants tiled over a flat (B (N+1),) axis, cached per batch size;
     the leader's slot (index N of each platoon) holds 0 (and ``safe_followers``, the
     (B, N) safe distances). An operand broadcast from (N,) would run numpy's inner loop
     over the N followers of one platoon."""
-    cache = model.cache
-    key = ("flat_tiles", B)
-    if key not in cache:
+    out: _Tiles | None = model.cache.tiles.get(B)
+    if out is None:
         def pad(v: F64) -> F64:
             return np.concatenate([v, [0.0]])
 
-        cache[key] = {
-            "spacing": np.tile(pad(model.spacing), B),
-            "safe": np.tile(pad(model.safe), B),
-            "safe_followers": np.tile(model.safe, (B, 1)),  # (B, N)
-            "static": np.tile(np.vstack([model.obs_static, np.zeros((1, 3))]).T, (1, B)),
-        }
-    out: dict[str, F64] = cache[key]
+        out = model.cache.tiles[B] = _Tiles(
+            spacing=np.tile(pad(model.spacing), B),
+            safe=np.tile(pad(model.safe), B),
+            safe_followers=np.tile(model.safe, (B, 1)),
+            static=np.tile(np.vstack([model.obs_static, np.zeros((1, 3))]).T, (1, B)),
+        )
     return out
 
 
@@ -675,8 +686,8 @@ def _fields(model: Model, V: _Views, s: F64 | float, k: NDArray[np.int64], k0: i
     B, n1 = u_prev.shape
     tiles = _tiled(model, B)
     r = V.r
-    np.subtract(r[0], tiles["safe"], out=r[6])  # safety margin p_{i-1} - p_i - r_i
-    np.subtract(r[0], tiles["spacing"], out=r[0])  # gap error
+    np.subtract(r[0], tiles.safe, out=r[6])  # safety margin p_{i-1} - p_i - r_i
+    np.subtract(r[0], tiles.spacing, out=r[0])  # gap error
     _predict(V, s)
     if k0 is not None:
         r[7].fill(1.0 - k0 / model.n_steps)
@@ -732,47 +743,4 @@ def global_state(model: Model, state: SimState) -> NDArray[np.float32]:
     per[..., 1:3] = x[..., 1:3]
     per[..., 3] = state.u_prev
     out[:, 1:] = per.reshape(B, -1)
-    return out
-
-
-# ---------------------------------------------------------------- constants on floats
-# A model's per-vehicle constants as Python lists: the leader's input of the
-# uniform-step path of _step, and the float path of one platoon (platoon_env.core.sim_scalar).
-
-
-class _Floats(NamedTuple):
-    """A model's per-vehicle constants as Python floats (:func:`_floats`)."""
-
-    pa: list[float]  # (N+1,) step coefficients, leader first
-    va: list[float]
-    aa: list[float]
-    pu: list[float]
-    vu: list[float]
-    au: list[float]
-    spacing: list[float]  # (N,)
-    safe: list[float]
-    shift: list[float]  # (N,) d_i - r_i, as game.collision_term forms it
-    mu: list[float]
-    leader_u: list[float]  # (K,)
-    gidx: list[int]  # (N+1,) lag group of each vehicle
-    static: list[list[float]]  # (N, 3) omega, mu, tau
-
-
-def _floats(model: Model) -> _Floats:
-    out: _Floats | None = model.cache.get("floats")
-    if out is None:
-        co = model.coeffs
-        out = _Floats(
-            pa=co.pa.tolist(), va=co.va.tolist(), aa=co.aa.tolist(),
-            pu=co.pu.tolist(), vu=co.vu.tolist(), au=co.au.tolist(),
-            spacing=model.spacing.tolist(),
-            safe=model.safe.tolist(),
-            shift=(np.asarray(model.spacing, dtype=float)
-                   - np.asarray(model.safe, dtype=float)).tolist(),
-            mu=model.mu.tolist(),
-            leader_u=model.leader_u.tolist(),
-            gidx=model.gidx.tolist(),
-            static=model.obs_static.tolist(),
-        )
-        model.cache["floats"] = out
     return out

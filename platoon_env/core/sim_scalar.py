@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from platoon_env.core import game, information
 from platoon_env.core.model import Model
-from platoon_env.core.sim import OBS_DIM, SimState, _floats, _terminal_cost
+from platoon_env.core.sim import OBS_DIM, SimState, terminal_cost
 
 
 class OneState(NamedTuple):
@@ -86,7 +86,7 @@ def batch_of_one(one: OneState) -> SimState:
 def one_fields(model: Model, one: OneState) -> list[list[float]]:
     """The perfect-information observation fields of each follower, (N, 12) as lists
     (:func:`~platoon_env.core.sim.observe`'s, before the cast to float32)."""
-    c = _floats(model)
+    c = model.floats
     K = model.n_steps
     k = one.k
     k0 = min(k, K)
@@ -136,7 +136,7 @@ def one_step(model: Model, one: OneState, u_followers: list[float]
     list comprehensions on Python floats instead of ~60 numpy calls on arrays of N+1
     numbers."""
     cfg = model.config
-    c = _floats(model)
+    c = model.floats
     dt = cfg.dt
     K = model.n_steps
     k = one.k
@@ -164,6 +164,7 @@ def one_step(model: Model, one: OneState, u_followers: list[float]
             for P, V, A in ((p, v, a), (p2, v2, a2)):
                 z = P[j] - P[i] - c.spacing[j] + shift[j]
                 dv, da = V[j] - V[i], A[j] - A[i]
+                # game.collision_value at game.collision_offset, on floats, in its order
                 terms.append(1.0 / (mu[j] * (z * z + dv * dv + da * da) + eps))
             run.append(h * (terms[0] + terms[1]))
         step_cost = [w + r for w, r in zip(step_cost, run, strict=True)]
@@ -195,10 +196,10 @@ def one_step(model: Model, one: OneState, u_followers: list[float]
     potential = one.potential
     if cfg.reward_mode == "shaped":
         yhat = np.array([[f[3:6] for f in fields]])  # (1, N, 3) C-contiguous
-        potential = (-_terminal_cost(model, yhat)[0]).tolist()
+        potential = (-terminal_cost(model, yhat)[0]).tolist()
         reward = [(r + q) - q0 for r, q, q0 in zip(reward, potential, one.potential, strict=True)]
     elif at_end:
-        cost = _terminal_cost(model, np.array([[f[:3] for f in fields]]))[0].tolist()
+        cost = terminal_cost(model, np.array([[f[:3] for f in fields]]))[0].tolist()
         reward = [r - q for r, q in zip(reward, cost, strict=True)]
     terminated = at_end or (cfg.terminate_on_collision and any(in_coll))
     new = new._replace(terminal=terminal, collision_cost=collision_cost,

@@ -9,7 +9,7 @@ import scipy.integrate
 import scipy.linalg
 
 from platoon_env.core import dynamics
-from platoon_env.core.model import make_model, model_of
+from platoon_env.core.model import ModelCache, make_model, model_of
 from platoon_env.core.scenarios import make_config, paper_example
 
 
@@ -173,9 +173,10 @@ def test_pickle_and_deepcopy_drop_the_cache() -> None:
 
     ref = step(model)
     model.gamma(0, 0, 0, "discrete")  # and an entry of the shared cache
-    assert model.thread_cache() and model.cache
+    assert model.thread_cache().coefficients and model.cache.gamma
     for twin in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model)):
-        assert twin.cache == {}
+        assert vars(twin.cache) == vars(ModelCache()) | {"per_thread": twin.cache.per_thread}
+        assert twin.cache.per_thread is not model.cache.per_thread
         np.testing.assert_array_equal(twin.free_group, model.free_group)
         assert step(twin) == ref
         assert twin.thread_cache() is not model.thread_cache()

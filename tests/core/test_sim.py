@@ -399,15 +399,18 @@ def test_step_scratch_is_freed_with_its_thread() -> None:
 
     step()
     mine = model.thread_cache()
-    assert mine  # the coefficients and the fields' scratch of this thread
+    # the coefficients and the fields' scratch of this thread
+    assert mine.coefficients and mine.fields
     refs: list[weakref.ref] = []
 
     def worker() -> None:
         step()
         theirs = model.thread_cache()
-        assert theirs is not mine and theirs.keys() == mine.keys()
-        refs.extend(weakref.ref(v.F) if isinstance(v, sim._Views) else weakref.ref(v.T)
-                    for v in theirs.values())
+        assert theirs is not mine
+        assert theirs.coefficients.keys() == mine.coefficients.keys()
+        assert theirs.fields.keys() == mine.fields.keys()
+        refs.extend(weakref.ref(v.T) for v in theirs.coefficients.values())
+        refs.extend(weakref.ref(v.F) for v in theirs.fields.values())
 
     th = threading.Thread(target=worker)
     th.start()
