@@ -153,7 +153,7 @@ class _CollisionFreeQP:
         return np.asarray((v - self.Gm @ (self.M @ (self.Gm.T @ v))) / (2.0 * self.dt))
 
     # matrix-vector products by einsum: numpy's own loop, not a multithreaded BLAS gemv,
-    # which on a busy machine can be ~100x slower for these sizes
+    # whose threads cost more than these small products when the cores are shared
     def primal(self, lam: F64) -> F64:
         """argmin_u of the Lagrangian at lam."""
         return -self.Hinv(self.c + np.einsum("mk,m->k", self.A, lam))

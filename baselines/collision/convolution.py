@@ -14,7 +14,6 @@ the certificates (:mod:`baselines.collision.certificates`) and the independent N
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 import scipy.signal
@@ -29,8 +28,8 @@ __all__ = ["ConvolutionProblem", "convolution_problem"]
 
 def _impulse(Ad: F64, Bd: F64, K: int) -> F64:
     """h (K, 3), h[m] = Ad^m Bd: ``dynamics.reachability`` reversed, multiplied out by
-    matmul instead of einsum (the last bits differ; the convolution form was validated
-    with this one)."""
+    matmul instead of einsum (the same product; the last bits differ, and the
+    certificates and the independent NashConv are defined on this one)."""
     h = np.empty((K, 3))
     v = Bd.copy()
     for m in range(K):
@@ -73,8 +72,8 @@ class ConvolutionProblem:
         y = self.y(u)
         z = game.collision_offset(y, self.shift)
         c = game.collision_value(z, self.mu, self.eps)
-        J = float(game.pi_total(cast(F64, self.dt * np.sum((u - self.a) ** 2)),  # elementwise
-                                self.omega * (y[-1] @ y[-1]), self.rho @ c))
+        J = game.pi_total(float(self.dt * np.sum((u - self.a) ** 2)),
+                          float(self.omega * (y[-1] @ y[-1])), float(self.rho @ c))
         gc, _ = game.collision_coefficients(c, self.mu)
         gy = (gc * self.rho)[:, None] * z  # dJ/dy (K+1, 3)
         gy[-1] += 2.0 * self.omega * y[-1]

@@ -41,7 +41,6 @@ F (analytic Jacobian), checks the second-order condition on the reduced Hessian
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 import scipy.optimize
@@ -93,7 +92,7 @@ def _terminal_parts(
     lam = omega * e + 0.5 * gc
     F = e - e_free + W @ lam
     JF = I3 + W @ (omega * I3 + 0.5 * hc)
-    cost = float(game.pi_total(lam @ W @ lam, omega * e @ e, cast(F64, c)))  # elementwise
+    cost = game.pi_total(float(lam @ W @ lam), float(omega * e @ e), float(c))
     return F, JF, lam, cost
 
 

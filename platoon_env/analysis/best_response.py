@@ -35,7 +35,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
-from platoon_env.core import dynamics
+from platoon_env.core import dynamics, game
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.model import Model, model_of
 from platoon_env.core.terminal_ca import lq_terminal_error, minimize_terminal_ca
@@ -210,8 +210,7 @@ class RunningObjective:
         else:
             self.sign = -1.0
         self.base = base  # (K+1, N, 3)
-        self.w = np.full(K + 1, t.dt)
-        self.w[[0, -1]] *= 0.5
+        self.w = game.trapezoid_weights(K, t.dt)  # (K+1,), the env's trapezoidal rule
 
     def _conv(self, v: F64, i: int) -> F64:
         """sum_{j<k} Phi[k-1-j] v_j for k = 1..K: (K, 3)."""
@@ -235,10 +234,13 @@ class RunningObjective:
         t = self.t
         y = self.errors(v, i)
         om, mu = float(t.omega[i]), float(t.mu[i])
-        wv = y + (t.spacing_hat[i] - t.safe_hat[i])
-        c = 1.0 / (mu * np.einsum("kj,kj->k", wv, wv) + t.epsilon)
-        val = om * float(y[-1] @ y[-1]) + t.dt * float(v @ v) + float(self.w @ c)
-        gy = (-2.0 * mu * (self.w * c * c))[:, None] * wv  # dJ/dy_k of the running term
+        z = game.collision_offset(y, float(t.spacing[i] - t.safe[i]))
+        # game.collision_value and, in gy, w_k grad c of game.collision_coefficients,
+        # written out: |z|^2 by einsum and the weights w folded in before the factor
+        # -2 mu (another order of the same sums, which the L-BFGS path depends on)
+        c = 1.0 / (mu * np.einsum("kj,kj->k", z, z) + t.epsilon)
+        val = game.pi_total(t.dt * float(v @ v), om * float(y[-1] @ y[-1]), float(self.w @ c))
+        gy = (-2.0 * mu * (self.w * c * c))[:, None] * z  # dJ/dy_k of the running term
         gy[-1] += 2.0 * om * y[-1]
         grad = self.sign * self._corr(gy[1:], i) + 2.0 * t.dt * v
         return val, grad

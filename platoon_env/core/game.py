@@ -22,12 +22,15 @@ trapezoidal rule on the same grid (its integrand is not polynomial in t).
 
 from __future__ import annotations
 
-from typing import overload
+from typing import TypeVar, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 F64 = NDArray[np.float64]
+#: a cost: one Python float or an array of them (the float path of one platoon and the
+#: solvers' scalar costs use the same sums as the batched arrays)
+Cost = TypeVar("Cost", float, F64)
 
 
 def errors(x: F64, spacing: ArrayLike) -> F64:
@@ -54,17 +57,13 @@ def terminal_error_cost(y: F64, omega: ArrayLike) -> F64:
     return np.asarray(omega) * np.einsum("...j,...j->...", y, y)
 
 
-def _shifted_sq(y: F64, spacing: ArrayLike, safe: ArrayLike) -> F64:
-    """|y + d_hat - r_hat|^2 = (y_p + d - r)^2 + y_v^2 + y_a^2, (..., N)."""
-    shift = np.asarray(spacing, dtype=float) - np.asarray(safe, dtype=float)
-    return (y[..., 0] + shift) ** 2 + y[..., 1] ** 2 + y[..., 2] ** 2
-
-
 def collision_term(
     y: F64, spacing: ArrayLike, safe: ArrayLike, mu: ArrayLike, epsilon: float
 ) -> F64:
-    """c_i(y) = 1 / (mu_i |y_i + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col)."""
-    return 1.0 / (np.asarray(mu) * _shifted_sq(y, spacing, safe) + epsilon)
+    """c_i(y) = 1 / (mu_i |y_i + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col), (..., N),
+    at the errors y (..., N, 3): :func:`collision_value` at :func:`collision_offset`."""
+    shift = np.asarray(spacing, dtype=float) - np.asarray(safe, dtype=float)
+    return collision_value(collision_offset(y, shift), np.asarray(mu), epsilon)
 
 
 def collision_risk(
@@ -80,9 +79,11 @@ def trapezoid(c: F64, dt: float) -> F64:
     return dt * (c.sum(axis=0) - 0.5 * (c[0] + c[-1]))
 
 
-def pi_total(effort: F64, terminal: F64, collision: F64, penalty: F64 | None = None) -> F64:
+def pi_total(effort: Cost, terminal: Cost, collision: Cost, penalty: Cost | None = None
+             ) -> Cost:
     """J_i = effort + terminal + collision (+ the env's collision penalty), summed in this
-    order everywhere (so that every evaluator gives the same bits)."""
+    order by every evaluator (floating-point sums depend on the order), on floats or
+    arrays alike."""
     total = effort + terminal + collision
     return total if penalty is None else total + penalty
 
@@ -146,8 +147,8 @@ def collision_value(z: F64, mu: ArrayLike, epsilon: float) -> F64:
     """c = 1 / (mu |z|^2 + epsilon) of eq. (cost-col), (...), at z (..., 3) (see
     :func:`collision_offset`); mu broadcasts against ``z[..., 0]``.
 
-    |z|^2 is summed over the last axis in index order, so the bits equal
-    :func:`collision_term` on the same errors."""
+    |z|^2 is summed over the last axis in index order (numpy's reduction of three
+    entries), the order :func:`collision_derivatives` does not keep."""
     return np.asarray(1.0 / (mu * np.sum(z * z, axis=-1) + epsilon))
 
 

@@ -14,7 +14,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-from platoon_env.core import information, initial_states, sim
+from platoon_env.core import game, information, initial_states, sim
 from platoon_env.core import sim_scalar as sim_one
 from platoon_env.core.config import RL_U_MAX, PlatoonConfig
 from platoon_env.core.model import model_of
@@ -45,8 +45,8 @@ __all__ = [
 
 AgentID = str
 #: Platoons of up to this many followers step on Python floats (``sim_one.one_step``,
-#: the same bits as the batched core), larger ones on the batched core: beyond it the
-#: per-vehicle Python work costs more than the numpy calls it saves.
+#: the batched core's arithmetic operation for operation), larger ones on the batched
+#: core: beyond it the per-vehicle Python work costs more than the numpy calls it saves.
 FLOAT_PATH_MAX_FOLLOWERS = 32
 _INFO_KEYS = (
     "effort", "terminal", "collision_cost", "penalty", "pi", "shaping_offset", "gap",
@@ -186,13 +186,12 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         self.state_space = state_space(config)
         #: validation, clipping and scaling of actions (shared with every adapter)
         self.action_map = ActionMap.of(config)
-        self._bound = self.action_map.bound  # kept for tests/analysis/test_evaluation.py
         self._rng: np.random.Generator | None = None
         #: the core state (batch of one); on the float path built from ``_one`` when
         #: asked for (``None`` then until someone does)
         self._state: sim.SimState | None = None
-        #: small platoons step on floats (sim_one.one_step: the core's equations and
-        #: bits, without ~60 numpy calls on 5-element arrays); larger ones on the batched
+        #: small platoons step on floats (sim_one.one_step: the core's equations in its
+        #: order, without ~60 numpy calls on 5-element arrays); larger ones on the batched
         #: core
         self._fast = config.n_followers <= FLOAT_PATH_MAX_FOLLOWERS
         self._one: sim_one.OneState | None = None  # the state on the float path
@@ -368,8 +367,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
             one.terminal,
             one.collision_cost,
             one.penalty,
-            # game.pi_total's sum, in its order: ((effort + terminal) + collision) + penalty
-            [e + te + c + pe for e, te, c, pe in zip(
+            [game.pi_total(e, te, c, pe) for e, te, c, pe in zip(
                 one.effort, one.terminal, one.collision_cost, one.penalty, strict=True)],
             one.shaping_offset,
             [p[j] - p[j + 1] for j in range(len(p) - 1)],

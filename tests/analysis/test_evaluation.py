@@ -54,7 +54,7 @@ def _independent_pi(config: PlatoonConfig, name: str, seed: int) -> np.ndarray:
     while env.agents:
         acts = policy.act(obs)
         a = np.array([float(np.asarray(acts[ag]).reshape(-1)[0]) for ag in env.possible_agents])
-        us.append(np.clip(a, -env._bound, env._bound) * scale)
+        us.append(np.clip(a, -env.action_map.bound, env.action_map.bound) * scale)
         obs, *_ = env.step(acts)
     u = np.zeros((len(us), config.n_vehicles))
     u[:, 1:] = us
