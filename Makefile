@@ -78,6 +78,10 @@ RAY_TESTS := tests/frameworks/test_rllib.py tests/frameworks/test_ray_eval.py \
 test-full: $(VENV)/.full
 	$(PY) -m pytest -n 2 tests $(addprefix --ignore=,$(RAY_TESTS))
 
+# the edit loop: every test not marked slow (each test module keeps quick ones)
+test-quick: $(VENV)/.full
+	$(PY) -m pytest -n 2 -m "not slow" tests $(addprefix --ignore=,$(RAY_TESTS))
+
 # On a Python the floors have no wheels for, say so (and fail under CI).
 test-floors:
 	@if $(PYTHON) .ci/floors.py --supported; then \
@@ -93,7 +97,7 @@ lint: $(VENV)/.full
 	$(VENV)/bin/ruff check platoon_env baselines scripts tests
 	$(VENV)/bin/mypy
 
-.PHONY: install reproduce test test-full test-floors floors-run lint
+.PHONY: install reproduce test test-full test-quick test-floors floors-run lint
 
 # test-ray: the RLlib/Ray, distributed-evaluation and Tianshou tests, in a virtual
 # environment of their own because ray[rllib] pins its own gymnasium (docs/frameworks.md).

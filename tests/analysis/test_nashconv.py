@@ -256,6 +256,7 @@ def test_nash_conv_passes_its_iteration_cap_to_the_best_responses() -> None:
     assert np.all(capped.gains >= 0.0)
 
 
+@pytest.mark.slow
 def test_running_ca_best_responses_converge_where_lbfgs_stops_on_its_cost() -> None:
     """omega = 1e4: L-BFGS stops on its cost criterion with gradients of ~1e-6 (above the
     1e-7 that counts as converged without the solver's success) for vehicles 1, 3 and 4;

@@ -61,6 +61,7 @@ def test_every_baseline_in_a_plain_loop(name: str) -> None:
     assert pol.name.endswith("_cl") == name.endswith("_cl")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", FINE_GRID_NAMES)
 def test_default_u_max_on_the_paper_example(name: str) -> None:
     cfg = paper_example()  # dt = 0.01, u_max = DEFAULT_U_MAX

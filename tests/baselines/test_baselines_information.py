@@ -150,6 +150,7 @@ def test_cacc_string_gain_equals_the_discrete_transfer_function(
     assert amps[2] / amps[1] == pytest.approx(g, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_critical_delay_env_vs_closed_form() -> None:
     """h = 0.5 s on dt = 0.1: the discrete bound says d = 2 steps is the largest string
     stable delay; the env's measured gain at the worst frequency of d = 3 exceeds 1 and

@@ -256,6 +256,7 @@ def test_cli_wiring() -> None:
     assert (a.suite, a.steps) == ("rl", 10)
 
 
+@pytest.mark.slow
 def test_installed_console_script_outside_the_checkout(tmp_path: Path) -> None:
     exe = Path(sys.executable).parent / ("platoon-env.exe" if os.name == "nt" else
                                          "platoon-env")

@@ -145,6 +145,7 @@ def test_evaluate_ctrl_c(tmp_path, capsys, monkeypatch) -> None:  # type: ignore
     assert not (tmp_path / "e").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("existing", [False, True])
 def test_reproduce_ctrl_c_leaves_out_as_it_was(existing, tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """Interrupted after Fig. 2 and 3 are drawn: neither they nor a report.md appear."""

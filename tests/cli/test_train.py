@@ -52,6 +52,7 @@ def test_train_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch) ->
     assert len(err) == 1 and "interrupted" in err[0] and "--resume" in err[0]
 
 
+@pytest.mark.slow
 def test_train_resume_run_dir_continues_from_the_newest_checkpoint(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
     # an interrupted run has checkpoints but no model.zip (the old failure: "no
     # VecNormalize statistics next to RUN_DIR/model.zip")
@@ -69,6 +70,7 @@ def test_train_resume_run_dir_continues_from_the_newest_checkpoint(tmp_path, cap
     assert "argument --resume" in capsys.readouterr().err.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_best_response_command_prints_both_gains(tmp_path, capsys, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     import tempfile
 

@@ -182,6 +182,7 @@ def agent_action(draw: Any, bound: float) -> tuple[Any, bool]:
     return float(x), True
 
 
+@pytest.mark.slow
 @_fuzz(400)
 @given(config_fields(), st.data())
 def test_parallel_env_fuzz(fb: tuple[dict[str, Any], set[str]], data: st.DataObject) -> None:
@@ -257,6 +258,7 @@ def _named(n: int, m: int) -> str:
     return f"vehicle_{m % n + 1}"
 
 
+@pytest.mark.slow
 @_fuzz(150)
 @given(config_fields(), st.integers(1, 3), st.data())
 def test_vector_env_fuzz(fb: tuple[dict[str, Any], set[str]], B: int, data: st.DataObject) -> None:
@@ -292,6 +294,7 @@ def test_vector_env_fuzz(fb: tuple[dict[str, Any], set[str]], B: int, data: st.D
         np.testing.assert_array_equal(infos["clipped"][live], (np.abs(a) > bound)[live])
 
 
+@pytest.mark.slow
 @_fuzz(80)
 @given(config_fields(), st.integers(1, 2), st.data())
 def test_sb3_vec_env_fuzz(fb: tuple[dict[str, Any], set[str]], B: int, data: st.DataObject) -> None:

@@ -42,6 +42,7 @@ def test_wrapper_specs_and_group() -> None:
     assert env.full_action_spec[tp.GROUP, "action"].shape == (4, 1)
 
 
+@pytest.mark.slow
 def test_learned_pi_improves_on_untrained(trained: tuple[tp.TrainResult, object]) -> None:
     res, _ = trained
     assert res.frames == 800 and len(res.history) == 4
@@ -51,6 +52,7 @@ def test_learned_pi_improves_on_untrained(trained: tuple[tp.TrainResult, object]
         res.pi_untrained, res.pi_trained)
 
 
+@pytest.mark.slow
 def test_termination_at_T_is_termination(trained: tuple[tp.TrainResult, object]) -> None:
     res, _ = trained
     config = res.config.env_config()
@@ -75,6 +77,7 @@ def test_termination_at_T_is_termination(trained: tuple[tp.TrainResult, object])
     assert (nxt[tp.GROUP, "info", "pi"][K - 1] > 0).all()
 
 
+@pytest.mark.slow
 def test_saved_policy_loads_back(trained: tuple[tp.TrainResult, object]) -> None:
     res, out = trained
     policy, config = tp.load_policy(out / "policy.pt")

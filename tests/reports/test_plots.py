@@ -69,6 +69,7 @@ def test_collision_risk_along_a_rollout() -> None:
     np.testing.assert_allclose(f, _f_paper(r.x, cfg), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_plots_are_pngs(tmp_path) -> None:  # type: ignore[no-untyped-def]
     pytest.importorskip("matplotlib")
     cfg = paper_example(dt=0.1)

@@ -25,6 +25,7 @@ def job(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-de
     return reproduce(out, n_random=2, dt=0.1, quiet=True)
 
 
+@pytest.mark.slow
 def test_every_figure_and_table_exists(job) -> None:  # type: ignore[no-untyped-def]
     out: Path = job.out
     for f in FIGURES:
@@ -45,6 +46,7 @@ def test_every_figure_and_table_exists(job) -> None:  # type: ignore[no-untyped-
     assert [p.name for p in out.parent.iterdir() if "partial" in p.name] == []
 
 
+@pytest.mark.slow
 def test_report_numbers_are_the_evaluators(job) -> None:  # type: ignore[no-untyped-def]
     from baselines import make_baseline
 

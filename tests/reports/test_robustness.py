@@ -51,6 +51,7 @@ def test_critical_delays_follow_the_information_each_law_uses() -> None:
     assert nash["loses_at_steps"] is None and r[1] == r[2] and abs(r[0] - r[1]) < 1e-6
 
 
+@pytest.mark.slow
 def test_quick_study_writes_tables_and_plots(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     sweeps = dict(rb.SWEEPS)

@@ -64,6 +64,7 @@ def test_shipped_npz_is_the_export_of_the_shipped_zip(shipped_copy: Path) -> Non
         assert np.array_equal(wa, wb)
 
 
+@pytest.mark.slow
 def test_numpy_policy_equals_sb3_policy_in_the_env(shipped_copy: Path) -> None:
     """Both joint policies fed the same observations (the SB3 policy's own episodes, 20
     seeds, 2000 steps x 4 vehicles) give the same env actions."""

@@ -205,6 +205,7 @@ def test_shipped_agent_runs_without_torch() -> None:
     assert r.stdout.split() == ["NumpyPolicy", "ppo_shipped", "True", "True", "True"]
 
 
+@pytest.mark.slow
 def test_evaluate_cli_runs_the_shipped_agent_without_torch(tmp_path: Path) -> None:
     r = _run_without_torch("""
         import sys

@@ -54,6 +54,7 @@ def trained(tmp_path_factory):  # type: ignore[no-untyped-def]
     return tc, out, res
 
 
+@pytest.mark.slow
 def test_short_training_improves_pi(trained) -> None:  # type: ignore[no-untyped-def]
     tc, out, res = trained
     cfg = tc.scenario_config()
@@ -66,6 +67,7 @@ def test_short_training_improves_pi(trained) -> None:  # type: ignore[no-untyped
     assert res.final_eval["J_mean"] == pytest.approx(after.mean(axis=0).mean(), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_run_directory(trained) -> None:  # type: ignore[no-untyped-def]
     tc, out, _ = trained
     for name in ("model.zip", "model.json", "vecnormalize.pkl", "train_config.json",
@@ -82,6 +84,7 @@ def test_run_directory(trained) -> None:  # type: ignore[no-untyped-def]
     assert latest_checkpoint(out) == out / "model.zip"  # the final model is the newest
 
 
+@pytest.mark.slow
 def test_save_load_round_trip_identical_actions(trained, tmp_path) -> None:  # type: ignore[no-untyped-def]
     tc, out, _ = trained
     p1 = load_policy(out / "model.zip")
@@ -111,6 +114,7 @@ class _Interrupt(BaseCallback):
         return True
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_resumes_from_its_newest_checkpoint(tmp_path) -> None:  # type: ignore[no-untyped-def]
     tc = _small(total_timesteps=25_600, checkpoint_freq=6_400)
     with pytest.raises(KeyboardInterrupt):
@@ -129,6 +133,7 @@ def test_an_interrupted_run_resumes_from_its_newest_checkpoint(tmp_path) -> None
     assert (tmp_path / "model.zip").exists()
 
 
+@pytest.mark.slow
 def test_agent_in_evaluator_and_nashconv(trained) -> None:  # type: ignore[no-untyped-def]
     tc, out, _ = trained
     cfg = tc.scenario_config()
@@ -146,6 +151,7 @@ def test_agent_in_evaluator_and_nashconv(trained) -> None:  # type: ignore[no-un
     assert np.all(nc.gains > -1e-9)
 
 
+@pytest.mark.slow
 def test_a_residual_agent_starts_at_its_law(tmp_path) -> None:  # type: ignore[no-untyped-def]
     # SB3 initialises the actor's mean near 0, so before any update the residual agent
     # plays the law; a V2V agent sees 15 floats
@@ -178,6 +184,7 @@ def test_config_validation() -> None:
         TrainConfig(eval_seeds=[])
 
 
+@pytest.mark.slow
 def test_other_algorithms_run(tmp_path) -> None:  # type: ignore[no-untyped-def]
     for algo in ("sac", "td3"):
         tc = TrainConfig(algo=algo, total_timesteps=400, n_platoons=1, eval_freq=0,
@@ -190,6 +197,7 @@ def test_other_algorithms_run(tmp_path) -> None:  # type: ignore[no-untyped-def]
         assert np.isfinite(res.final_eval["J_mean"])
 
 
+@pytest.mark.slow
 def test_learning_leaves_no_sb3_folder_in_the_tempdir(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """An algorithm made without TensorBoard learns with a logger that writes nothing
     (rl.training.quiet_logger): no empty <tempdir>/SB3-<date-time> folder per learn()

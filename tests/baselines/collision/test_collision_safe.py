@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from baselines import ReplayInputs
 from baselines.collision import CollisionNash, independent_nash_conv, solve_safe_nash
@@ -36,6 +37,7 @@ def test_safe_nash_is_the_equilibrium_when_nobody_collides() -> None:
     assert pol.name == "collision_nash_running_absolute_safe"
 
 
+@pytest.mark.slow
 def test_safe_nash_keeps_the_action_box() -> None:
     """u_max = 1e-3: the unconstrained equilibrium leaves the box (the env clips it, and
     the clipped plan is exploitable within the box: the independent L-BFGS-B best

@@ -54,6 +54,7 @@ def test_heterogeneous_and_leader_profiles(name: str, mode: str, effort: str) ->
     check_equilibrium(cfg, sol)
 
 
+@pytest.mark.slow
 def test_running_global_search_finds_the_collision_free_basin() -> None:
     """closing_in, running form, relative effort: vehicle 4 has two local minima, one
     passing through its predecessor (J = 2.8245) and a collision-free one (J = 2.7347).
