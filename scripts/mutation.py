@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Mutation testing of the core with mutmut 3 -- a development tool, not part of the
-package (docs/testing.md, "Mutation testing").
+package (docs/dev/mutation.md: the method and the record it writes).
 
 Never touches the checkout: for each core module it copies the tree (``git archive
 HEAD``, or the working files with ``--worktree``) to ``--workdir/<module>``, writes
@@ -16,14 +16,18 @@ tests that execute the mutated function, stopping at the first failure. Needs
     # after adding tests: rerun what a first run left, name the tests that now kill it
     python scripts/mutation.py --modules baselines/nash.py --killed-by first.json \\
         --only-not-killed --json rerun.json
-    python scripts/mutation.py --survivors-md docs/mutation_survivors.md rerun*.json
+    python scripts/mutation.py --survivors-md SURVIVORS.md rerun*.json
     # ... where a module's run is at a later commit than EQUIVALENT's names of it:
     python scripts/mutation.py --survivors-md MD rerun*.json --carry FIRST_RUN.json
-    # a module changed since its first run: rerun that run's tree, with HEAD's killers
+    # a module changed since its first run: rerun that run's tree, with HEAD's tests/
     python scripts/mutation.py --modules platoon_env/core/sim.py --at FIRST_COMMIT ...
-    # modules rerun whole after a change: carry the equivalent verdicts of the md before
+    # modules rerun whole after a change: carry the equivalent verdicts of the record
     # (by function and mutated line) and keep its sections of the modules not rerun
-    python scripts/mutation.py --survivors-md MD run*.json --carry-md OLD.md --keep-md OLD.md
+    python scripts/mutation.py --survivors-md MD run*.json --carry-md docs/dev/mutation.md \\
+        --keep-md docs/dev/mutation.md
+    # the record, docs/dev/mutation.md: the score per module and every equivalent survivor
+    # with its reason, from a survivors md (or from itself: --record defaults to OUT)
+    python scripts/mutation.py --table docs/dev/mutation.md --record MD
 
 Two settings matter for honest verdicts:
 
@@ -49,31 +53,37 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: Core module -> the test modules that test it (tests mirror modules). Each module gets
+#: Core module -> the test modules that test it (tests mirror modules; the tests written
+#: against the survivors of earlier runs sit in the test module of the module they
+#: protect, after its other tests). Each module gets
 #: its own mutmut session with only these selected: mutmut runs, per mutant, every
 #: selected test that executes the mutated function, so a wider selection would run
 #: most of the suite for each surviving mutant of sim.step.
 CORE: dict[str, list[str]] = {
     "platoon_env/core/dynamics.py": ["tests/core/test_dynamics.py", "tests/core/test_model.py"],
     "platoon_env/core/game.py": ["tests/core/test_game.py", "tests/core/test_sim.py",
-                            "tests/baselines/collision/test_collision_problem.py", "tests/analysis/test_nashconv.py"],
-    "platoon_env/core/sim.py": ["tests/core/test_sim.py", "tests/core/test_sim_scalar.py", "tests/core/test_game.py",
-                           "tests/envs/test_parallel.py", "tests/core/test_information.py"],
-    "platoon_env/core/sim_scalar.py": ["tests/core/test_sim_scalar.py", "tests/envs/test_parallel.py",
-                               "tests/core/test_game.py", "tests/core/test_information.py"],
-    "platoon_env/core/initial_states.py": ["tests/core/test_initial_states.py", "tests/core/test_scenarios.py",
-                                      "tests/envs/test_parallel.py", "tests/envs/test_batch.py"],
+                                 "tests/baselines/collision/test_collision_problem.py",
+                                 "tests/analysis/test_nashconv.py"],
+    "platoon_env/core/sim.py": ["tests/core/test_sim.py", "tests/core/test_sim_scalar.py",
+                                "tests/core/test_game.py", "tests/envs/test_parallel.py",
+                                "tests/core/test_information.py"],
+    "platoon_env/core/sim_scalar.py": ["tests/core/test_sim_scalar.py",
+                                       "tests/envs/test_parallel.py", "tests/core/test_game.py",
+                                       "tests/core/test_information.py"],
+    "platoon_env/core/initial_states.py": ["tests/core/test_initial_states.py",
+                                           "tests/core/test_scenarios.py",
+                                           "tests/envs/test_parallel.py",
+                                           "tests/envs/test_batch.py"],
     "platoon_env/envs/batch.py": ["tests/envs/test_batch.py", "tests/envs/test_vector.py",
-                             "tests/rl/test_vec_env.py", "tests/core/test_information.py"],
+                                  "tests/rl/test_vec_env.py", "tests/core/test_information.py"],
     "platoon_env/analysis/nashconv.py": ["tests/analysis/test_nashconv.py"],
-    "platoon_env/analysis/best_response.py": ["tests/analysis/test_nashconv.py"],
+    "platoon_env/analysis/best_response.py": ["tests/analysis/test_best_response.py",
+                                              "tests/analysis/test_nashconv.py"],
     "baselines/paper.py": ["tests/baselines/test_paper.py"],
     "baselines/nash.py": ["tests/baselines/test_nash.py"],
     "platoon_env/envs/vector.py": ["tests/envs/test_vector.py", "tests/core/test_information.py"],
     "platoon_env/rl/vec_env.py": ["tests/rl/test_vec_env.py", "tests/core/test_information.py"],
 }
-#: Selected in every session: the tests written against the survivors of earlier runs.
-KILLERS = ["tests/test_mutation_killers.py"]
 #: Tests left out of every session: three PPO trainings that check reproducibility,
 #: not the env (the PPO rollout test of the SB3 VecEnv's episode ends stays in).
 DESELECT = "not test_ppo_smoke_is_reproducible"
@@ -150,19 +160,20 @@ def _fresh_models():
 OUT_OF_SCOPE = re.compile("\u01c1VecAgent\u01c1")
 
 #: Mutants judged equivalent (no test can tell them from the module), by reason: the
-#: verdicts of docs/mutation_survivors.md. Names are valid for the commit each module was
-#: first mutated at (docs/testing.md; sim's at e12fd1c); an entry may instead be a
+#: verdicts recorded in docs/dev/mutation.md. Names are valid for the commit each module was
+#: first mutated at (sim's at e12fd1c); an entry may instead be a
 #: mutant's key (:func:`_key`: its function and its changed lines), valid at any commit
 #: where that function holds that line. A run of a module that changed since (sim at
 #: HEAD) carries the named verdicts over by key: ``--survivors-md ... --carry OLD.json``
 #: (mutmut numbers a function's mutants in order, so a changed function renumbers them).
-#: Or from an earlier docs/mutation_survivors.md: ``--carry-md OLD.md`` (its E numbers,
+#: Or from the record (docs/dev/mutation.md) or a survivors md: ``--carry-md MD`` (its E numbers,
 #: so reasons are only ever appended; E57 on were first needed at 2560051).
 def _names(module: str, func: str, *numbers: int) -> tuple[str, ...]:
     return tuple(f"{module}.x_{func}__mutmut_{n}" for n in numbers)
 
 
-_DYN, _NC, _BR = "platoon_env.core.dynamics", "platoon_env.analysis.nashconv", "platoon_env.analysis.best_response"
+_DYN, _NC = "platoon_env.core.dynamics", "platoon_env.analysis.nashconv"
+_BR = "platoon_env.analysis.best_response"
 _RO = "platoon_env.analysis.best_response.xǁRunningObjectiveǁ"
 _PB, _PN, _PE = "baselines.paper.xǁ_PaperBaseǁ", "baselines.paper.xǁPaperNashǁ", \
     "baselines.paper.xǁPaperEstimatedNashǁ"
@@ -665,8 +676,8 @@ STATUSES = ("killed", "survived", "no tests", "timeout", "suspicious", "segfault
 
 def _copy_tree(dest: Path, worktree: bool, at: str | None = None) -> str:
     """Copy HEAD (or the working files) to ``dest``; return what was copied. ``at``: the
-    tree of that commit instead, with HEAD's :data:`KILLERS` (a rerun of a module that
-    changed after its first run, against the tests written since)."""
+    tree of that commit instead, with HEAD's tests/ (a rerun of a module that changed
+    after its first run, against the tests written since)."""
     head = subprocess.run(["git", "rev-parse", "--short", at or "HEAD"], cwd=ROOT,
                           capture_output=True, text=True, check=True).stdout.strip()
     if not worktree:
@@ -677,12 +688,15 @@ def _copy_tree(dest: Path, worktree: bool, at: str | None = None) -> str:
                 tar.extractall(dest, filter="data")
         if at is None:
             return head
-        for name in KILLERS:
-            (dest / name).write_bytes(subprocess.run(["git", "show", f"HEAD:{name}"], cwd=ROOT,
-                                                     capture_output=True, check=True).stdout)
+        shutil.rmtree(dest / "tests", ignore_errors=True)
+        with tempfile.TemporaryFile() as f:
+            subprocess.run(["git", "archive", "HEAD", "tests"], cwd=ROOT, stdout=f, check=True)
+            f.seek(0)
+            with tarfile.open(fileobj=f) as tar:
+                tar.extractall(dest, filter="data")
         tip = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                              capture_output=True, text=True, check=True).stdout.strip()
-        return f"{head} + {' '.join(KILLERS)} of {tip}"
+        return f"{head} + tests/ of {tip}"
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
                            capture_output=True, text=True, check=True).stdout.split()
     for name in files:
@@ -697,7 +711,7 @@ def _setup_cfg(module: str) -> str:
     lines = ["[mutmut]", "source_paths =", f"    {module}"]
     lines += ["also_copy =", "    platoon_env/", "    baselines/", "    _mutation_isolation.py",
               "pytest_add_cli_args_test_selection ="]
-    lines += [f"    {t}" for t in (*CORE[module], *KILLERS, "-k", DESELECT)]
+    lines += [f"    {t}" for t in (*CORE[module], "-k", DESELECT)]
     lines += ["pytest_add_cli_args ="]
     lines += [f"    {arg}" for arg in ("-x", "-q", "-p", "no:cacheprovider", "-W", "ignore",
                                       "-p", "_mutation_isolation")]
@@ -736,14 +750,13 @@ def _lines(session: Path) -> dict[str, int]:
 
 def _killed_by(session: Path, module: str, name: str) -> str:
     """The first of the module's selected tests that fails with mutant ``name`` active
-    (pytest -x in mutmut's copy, the mutant chosen by MUTANT_UNDER_TEST; :data:`KILLERS`
-    first, where most tests against survivors are), or "" if none."""
+    (pytest -x in mutmut's copy, the mutant chosen by MUTANT_UNDER_TEST), or "" if none."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "HYPOTHESIS_PROFILE": "ci",
            "MUTANT_UNDER_TEST": name}
     env.pop("PYTHONPATH", None)
     res = subprocess.run(
         [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-W", "ignore",
-         "-p", "_mutation_isolation", *KILLERS, *CORE[module], "-k", DESELECT],
+         "-p", "_mutation_isolation", *CORE[module], "-k", DESELECT],
         cwd=session / "mutants", env=env, capture_output=True, text=True)
     failed = [ln.split(" - ")[0].split()[1] for ln in res.stdout.splitlines()
               if ln.startswith(("FAILED ", "ERROR "))]
@@ -773,7 +786,7 @@ def _planted(work: Path, worktree: bool) -> int:
         try:
             res = subprocess.run(
                 [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-                 "-W", "ignore", "-p", "_mutation_isolation", *CORE[path], *KILLERS,
+                 "-W", "ignore", "-p", "_mutation_isolation", *CORE[path],
                  "-k", DESELECT],
                 cwd=work, env=env, capture_output=True, text=True)
         finally:
@@ -823,20 +836,22 @@ def _carried(runs: list[dict]) -> dict[str, dict[str, str]]:
 
 
 def _md_key(module: str, short: str, mutation: str) -> str:
-    """The :func:`_key` of a survivor row of docs/mutation_survivors.md: ``module`` (dotted),
+    """The :func:`_key` of a survivor row of a survivors md or the record: ``module`` (dotted),
     the mutant column (``x__step__mutmut_9``) and the mutation column as
     :func:`_mutation` writes it (``|`` escaped by a backslash; comments dropped as _key does)."""
     text = re.sub(r"  # .*?(?= / [-+] |$)", "", mutation.replace("\\|", "|"))
     return f"{module}.{short.split('__mutmut_')[0]}: {text}"
 
 
-_MD_SECTION = re.compile(r"^## (\S+) \(first run at (\S+?),? ")
+#: A module's section: ``## <module> (first run at C, rerun at D)`` in a survivors md,
+#: ``## <module>`` in the record (docs/dev/mutation.md).
+_MD_SECTION = re.compile(r"^## ([a-z_]+\.[\w.]+)(?: \(first run at (\S+?),? .*)?$")
 _MD_ROW = re.compile(r"^\| (\S+) \| (\S+) \| `(.*)` \| (.*) \|$")
 _MD_REASON = re.compile(r"^- \*\*E(\d+)\*\* \(\d+\): (.*)$")
 
 
 def _md_sections(text: str) -> tuple[dict[str, list[str]], dict[str, str], dict[int, str]]:
-    """Of a docs/mutation_survivors.md: module -> its section's lines (header first, in
+    """Of a survivors md or the record: module -> its section's lines (header first, in
     the file's order), module -> its row of the summary table, E number -> reason."""
     sections: dict[str, list[str]] = {}
     summary: dict[str, str] = {}
@@ -855,7 +870,7 @@ def _md_sections(text: str) -> tuple[dict[str, list[str]], dict[str, str], dict[
         if reason:
             reasons[int(reason.group(1))] = reason.group(2)
         cells = line.split(" | ")
-        if line.startswith("| ") and len(cells) == 6 and cells[1].isdigit():
+        if line.startswith("| ") and len(cells) in (5, 6) and cells[1].isdigit():
             summary[cells[0][2:]] = line
     for lines in sections.values():  # no trailing blank lines
         while lines and not lines[-1].strip():
@@ -863,10 +878,21 @@ def _md_sections(text: str) -> tuple[dict[str, list[str]], dict[str, str], dict[
     return sections, summary, reasons
 
 
+def _md_counts(row: str) -> tuple[int, int, int]:
+    """(mutants, killed, equivalent) of a summary row: a survivors md's six cells
+    (module, mutants, killed on the first run, killed now, equivalent, no verdict) or the
+    record's five (module, mutants, killed, equivalent, score)."""
+    cells = [c.strip(" |") for c in row.split(" | ")]
+    if len(cells) == 6:
+        return int(cells[1]), int(cells[3]), int(cells[4])
+    return int(cells[1]), int(cells[2]), int(cells[3])
+
+
 def _md_carried(path: Path) -> dict[str, dict[str, str]]:
     """Module -> (:func:`_key` -> "E<k> <mutant name> <commit>") of the survivors that an
-    earlier docs/mutation_survivors.md judged equivalent (``--carry-md``); the commit is
-    its section's first run, where the name holds. Refused where the file's reasons are
+    earlier survivors md or the record judged equivalent (``--carry-md``); the commit is
+    its section's first run, where the name holds ("-" in the record, which names no
+    commit: its names hold at the run that judged them). Refused where the file's reasons are
     not :data:`EQUIVALENT`'s of the same number (E numbers must stay stable), or where one
     key has two verdicts."""
     sections, _, reasons = _md_sections(path.read_text())
@@ -876,7 +902,7 @@ def _md_carried(path: Path) -> dict[str, dict[str, str]]:
             raise SystemExit(f"--carry-md: E{k} of {path} is not EQUIVALENT's E{k}")
     out: dict[str, dict[str, str]] = {}
     for module, lines in sections.items():
-        commit = _MD_SECTION.match(lines[0]).group(2)  # type: ignore[union-attr]
+        commit = _MD_SECTION.match(lines[0]).group(2) or "-"  # type: ignore[union-attr]
         keys = out.setdefault(module, {})
         for line in lines[1:]:
             row = _MD_ROW.match(line)
@@ -919,23 +945,24 @@ def _verdict(name: str, run: dict,
     earlier = (md or {}).get(module, {}).get(key)
     if earlier:
         code, short, commit = earlier.split()
+        at = f" at {commit}" if commit != "-" else ""
         return (list(EQUIVALENT)[int(code[1:]) - 1],
-                f"equivalent ({code}; carried from {short} at {commit})")
+                f"equivalent ({code}; carried from {short}{at})")
     return "none", f"**no verdict yet** ({run['verdicts'].get(name, 'not in the rerun')})"
 
 
 def survivors_markdown(runs: list[Path], carry: list[Path] | None = None,
                        carry_md: Path | None = None, keep_md: Path | None = None) -> str:
-    """docs/mutation_survivors.md from the --json files of reruns made with --killed-by:
+    """A survivors md from the --json files of reruns made with --killed-by:
     every mutant the first run did not kill, with its line, the mutation and its verdict
     (the test that kills it now, or why it is equivalent: :data:`EQUIVALENT`). ``carry``:
     the --json files of earlier runs of modules that changed since, at the commit whose
     names :data:`EQUIVALENT` holds (:func:`_verdict`). ``carry_md``: an earlier
-    docs/mutation_survivors.md whose equivalent verdicts go over by :func:`_key`
+    survivors md or the record, whose equivalent verdicts go over by :func:`_key`
     (:func:`_md_carried`; for its modules that the runs hold, names are not matched).
-    ``keep_md``: an earlier docs/mutation_survivors.md whose sections and summary rows of
-    the modules that no run holds are kept verbatim (their E counts included), in its
-    order; the runs' modules replace theirs."""
+    ``keep_md``: an earlier survivors md or the record, whose sections and summary rows
+    of the modules that no run holds are kept (their E counts included), in its order;
+    the runs' modules replace theirs. :func:`table_markdown` makes the record of it."""
     data = [json.loads(p.read_text()) for p in runs]
     carried = _carried([json.loads(p.read_text()) for p in carry or []])
     mine_modules = {m.removesuffix(".py").replace("/", ".") for run in data for m in run["sources"]}
@@ -943,14 +970,17 @@ def survivors_markdown(runs: list[Path], carry: list[Path] | None = None,
           if carry_md else {})
     kept, kept_rows, _ = _md_sections(keep_md.read_text()) if keep_md else ({}, {}, {})
     kept = {m: v for m, v in kept.items() if m not in mine_modules}
+    for m in kept_rows:  # a module with no survivor has a summary row only (the record)
+        if m not in mine_modules:
+            kept.setdefault(m, [])
     order = list(_md_sections(keep_md.read_text())[0]) if keep_md else []
     args = " ".join([*(p.name for p in runs), *(f"--carry {p.name}" for p in carry or []),
                      *([f"--carry-md {carry_md}"] if carry_md else []),
                      *([f"--keep-md {keep_md}"] if keep_md else [])])
     out = ["# Mutation survivors", "",
-           "Generated by `python scripts/mutation.py --survivors-md docs/mutation_survivors.md "
+           "Generated by `python scripts/mutation.py --survivors-md SURVIVORS.md "
            + args + "` from the `--json` files of runs (and reruns made with `--killed-by ... "
-           "--only-not-killed`; docs/testing.md, \"Mutation testing\"). Every mutant that "
+           "--only-not-killed`; docs/dev/mutation.md). Every mutant that "
            "the first run did not kill, with the test that kills it now or why it is an "
            "equivalent mutant (E1, E2, ...: the reasons below). Lines refer to "
            "the module at the commits named (the module did not change between them)."
@@ -1001,7 +1031,9 @@ def survivors_markdown(runs: list[Path], carry: list[Path] | None = None,
             "|---|---|---|---|---|---|"]
     for dotted, row in sorted(counts.items()):
         if dotted in kept:
-            out.append(kept_rows[dotted])
+            total, killed, eq = _md_counts(kept_rows[dotted])
+            out.append(kept_rows[dotted] if len(kept_rows[dotted].split(" | ")) == 6 else
+                       f"| {dotted} | {total} | - | {killed} | {eq} | {total - killed - eq} |")
             continue
         total, killed = totals[dotted]
         eq = sum(v for k, v in row.items() if k in EQUIVALENT)
@@ -1014,8 +1046,85 @@ def survivors_markdown(runs: list[Path], carry: list[Path] | None = None,
     body = []
     for module in [m for m in order if m in kept or m in sections] + \
             [m for m in sections if m not in order]:
-        body += ["", *(kept.get(module) or sections[module])]
+        lines = kept.get(module) or sections.get(module, [])
+        if lines:
+            body += ["", *lines]
     return "\n".join(out + body) + "\n"
+
+
+def table_markdown(record: Path, command: str, date: str) -> str:
+    """docs/dev/mutation.md, the record: per module its mutants, killed, equivalent and
+    score, and every equivalent survivor with its reason (:data:`EQUIVALENT`), from a
+    survivors md (:func:`survivors_markdown`) or the record itself. Killed rows are
+    dropped: a killed mutant is counted, not listed. Refused where a module's rows are
+    not its summary's equivalent count, or where the record's reasons are not
+    :data:`EQUIVALENT`'s of the same number."""
+    sections, summary, reasons = _md_sections(record.read_text())
+    ours = list(EQUIVALENT)
+    for k, reason in reasons.items():
+        if k > len(ours) or ours[k - 1] != reason:
+            raise SystemExit(f"--table: E{k} of {record} is not EQUIVALENT's E{k}")
+    modules = sorted(summary)
+    rows: dict[str, list[str]] = {}
+    per_reason: dict[int, int] = {}
+    for module in modules:
+        rows[module] = []
+        for line in sections.get(module, [])[1:]:
+            row = _MD_ROW.match(line)
+            eq = re.match(r"equivalent \(E(\d+)", row.group(4)) if row else None
+            if row is None or eq is None or row.group(1) == "line":
+                continue
+            k = int(eq.group(1))
+            per_reason[k] = per_reason.get(k, 0) + 1
+            rows[module].append(f"| {row.group(1)} | {row.group(2)} | `{row.group(3)}` | "
+                                f"equivalent (E{k}) |")
+        if len(rows[module]) != _md_counts(summary[module])[2]:
+            raise SystemExit(f"--table: {module} lists {len(rows[module])} equivalent "
+                             f"survivors, its summary {_md_counts(summary[module])[2]}")
+    counts = {m: _md_counts(summary[m]) for m in modules}
+    total = tuple(sum(c[i] for c in counts.values()) for i in range(3))
+
+    def score(mutants: int, killed: int, eq: int) -> str:
+        return f"{100.0 * killed / (mutants - eq):.1f} %" if mutants > eq else "-"
+
+    out = ["# Mutation testing: the record", "",
+           f"Generated on {date} by `{command}` from the verdicts this file records (no "
+           "mutmut run); `scripts/mutation.py --help` for every mode.", "",
+           "Method: `python scripts/mutation.py` (mutmut 3) mutates one module at a time in "
+           "a copy of the tree, with only that module's test modules selected "
+           "(`CORE` in the script: the module's own test module first, where the tests "
+           "written against earlier survivors sit); every test starts with "
+           "`model_of`'s cache cleared, and string mutations are off (they only reword "
+           "messages). A rerun after a change: make a survivors md from its `--json` "
+           "files with `--survivors-md SURVIVORS.md RUN.json --carry-md "
+           "docs/dev/mutation.md --keep-md docs/dev/mutation.md` (the equivalent "
+           "verdicts here carry over by function and mutated line), then this file from "
+           "it with `--table docs/dev/mutation.md --record SURVIVORS.md`; a new "
+           "survivor needs a test or a reason in `EQUIVALENT`.", "",
+           "A mutant is killed when a selected test fails with it; an equivalent mutant "
+           "is one no test can tell from the module, for the reason given (E1, E2, ...: "
+           "the numbers stay stable, so a reason no survivor needs any more is left "
+           "out). Score: killed / (mutants - equivalent). Lines and mutant names are "
+           "those of the run that judged the mutant; a verdict carries over to later "
+           "runs by function and mutated line (`--carry-md`). The figures are each "
+           "module's latest run; `git log` of a module says whether it changed since.", "",
+           "| module | mutants | killed | equivalent | score |", "|---|---|---|---|---|"]
+    for m in modules:
+        out.append(f"| {m} | {counts[m][0]} | {counts[m][1]} | {counts[m][2]} | "
+                   f"{score(*counts[m])} |")
+    out += [f"| **total** | **{total[0]}** | **{total[1]}** | **{total[2]}** | "
+            f"**{score(*total)}** |", "",
+            f"{total[1]} of {total[0]} mutants killed ({100.0 * total[1] / total[0]:.1f} %), "
+            f"{total[2]} equivalent, {total[0] - total[1] - total[2]} without a verdict.", "",
+            "Equivalent survivors by reason (count: reason):", ""]
+    for k, reason in enumerate(EQUIVALENT, start=1):
+        if per_reason.get(k):
+            out.append(f"- **E{k}** ({per_reason[k]}): {reason}")
+    for m in modules:
+        if rows[m]:
+            out += ["", f"## {m}", "", "| line | mutant | mutation | verdict |",
+                    "|---|---|---|---|", *rows[m]]
+    return "\n".join(out) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1025,8 +1134,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--worktree", action="store_true",
                    help="copy the working files (tracked and untracked) instead of HEAD")
     p.add_argument("--at", default=None, metavar="COMMIT",
-                   help="mutate the tree of COMMIT (with HEAD's tests/test_mutation_killers.py)"
-                        " instead of HEAD")
+                   help="mutate the tree of COMMIT (with HEAD's tests/) instead of HEAD")
     p.add_argument("--max-children", type=int, default=1)
     p.add_argument("--json", type=Path, default=None, help="write verdicts and survivor diffs")
     p.add_argument("--killed-by", type=Path, nargs="+", default=[], metavar="JSON",
@@ -1050,6 +1158,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep-md", type=Path, default=None, metavar="MD",
                    help="with --survivors-md: an earlier survivors md; the sections and "
                         "summary rows of modules no run holds are kept verbatim")
+    p.add_argument("--table", type=Path, default=None, metavar="OUT",
+                   help="write the record (docs/dev/mutation.md: the score per module, each "
+                        "equivalent survivor with its reason) from --record (no mutmut run)")
+    p.add_argument("--record", type=Path, default=None, metavar="MD",
+                   help="with --table: the survivors md (or record) to read; default OUT")
     p.add_argument("--planted", action="store_true",
                    help="run the hand-planted bugs (PLANTED) instead of mutmut")
     p.add_argument("mutants", nargs="*",
@@ -1061,6 +1174,14 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--workdir must lie outside the checkout")
     if a.planted:
         return _planted(work.with_name(work.name + "-planted"), a.worktree)
+    if a.table is not None:
+        record = a.record or a.table
+        command = ("python scripts/mutation.py --table " + str(a.table)
+                   + (f" --record {a.record}" if a.record else ""))
+        text = table_markdown(record, command, time.strftime("%Y-%m-%d"))
+        a.table.parent.mkdir(parents=True, exist_ok=True)
+        a.table.write_text(text)
+        return 0
     if a.survivors_md is not None:
         a.survivors_md.write_text(survivors_markdown([Path(m) for m in a.mutants], a.carry,
                                                      a.carry_md, a.keep_md))
