@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""What a compiled step would cost: a measurement for docs/benchmark.md ("Targets
+"""What a compiled step would cost: a measurement for docs/dev/benchmark.md ("Targets
 missed"), not a second core. Needs numba (``pip install numba``; not a dependency).
 
 The default config's VectorEnv step (one lag, absolute effort, terminal rewards,

@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """A sha256 per output component of rollouts of the three envs, to check that a change
-leaves every output bit for bit the same (docs/benchmark.md). Run it on two trees and
+leaves every output bit for bit the same (docs/dev/testing.md). Run it on two trees and
 compare:
 
     PYTHONPATH=/tmp/old python scripts/rollout_digest.py old.json

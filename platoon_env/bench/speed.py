@@ -36,7 +36,7 @@ TARGETS = {"mpe": 10.0, "floor": 0.25, "vmas": 20.0, "scaling": 1.5, "rss_mb": 3
 #: Follower counts of the N sweep; the spread target covers N >= SCALING_FROM.
 SCALING_N = (1, 4, 16, 64, 256, 1024, 4096)
 SCALING_FROM = 16
-#: Fixed batches of the N sweep: the first carries the spread target (docs/benchmark.md,
+#: Fixed batches of the N sweep: the first carries the spread target (docs/dev/benchmark.md,
 #: "The batch of the N sweep"), the others are shown beside it.
 SCALING_BATCHES = (256, 64)
 
