@@ -36,7 +36,9 @@ from platoon_env.core import information, initial_states, sim
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.model import Model, model_of
 
-__all__ = ["PlatoonBatch", "Seeds", "Transition", "check_count", "check_initial_states"]
+__all__ = [
+    "PlatoonBatch", "Seeds", "Transition", "check_count", "check_initial_states", "check_seed",
+]
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
@@ -51,6 +53,23 @@ def check_count(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
+
+
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """``seed`` as ``gymnasium.utils.seeding.np_random`` takes it: ``None`` or an int >= 0
+    (numpy integers included, as a Python int; bool refused). ``TypeError`` naming
+    ``name`` and the value for anything else, ``ValueError`` for a negative int, so that a
+    bad seed is refused before anything changes instead of failing every later reset (or
+    being truncated, for a float)."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(
+            f"{name} must be None or an integer >= 0, got {seed!r} ({type(seed).__name__})"
+        )
+    if seed < 0:
+        raise ValueError(f"{name} must be None or an integer >= 0, got {seed!r}")
+    return int(seed)
 
 
 def check_initial_states(
@@ -182,32 +201,42 @@ class PlatoonBatch:
     def seed(self, seeds: Seeds, idx: Rows) -> None:
         """Give the platoons ``idx`` new generators: seed int s -> platoon b gets
         ``np_random(s + b)``; a sequence gives platoon b ``seeds[b]`` (full length B);
-        ``None`` keeps existing generators and creates fresh random ones where missing."""
-        B = self.num_platoons
+        ``None`` keeps existing generators and creates fresh random ones where missing.
+        Every seed is checked (:func:`check_seed`) before any generator changes."""
         if seeds is None:
             missing = [b for b in idx.tolist() if self.rngs[b] is None]
             for b, ss in zip(missing, np.random.SeedSequence().spawn(len(missing)),
                              strict=True):
                 self.rngs[b] = np.random.Generator(np.random.PCG64(ss))
             return
-        if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-            per: Sequence[int | None] = [int(seeds) + b for b in range(B)]
-        elif isinstance(seeds, Sequence) and not isinstance(seeds, str):
-            per = list(seeds)
-            if len(per) != B:
-                raise ValueError(
-                    f"a list of seeds must have one entry per platoon ({B}), got {len(per)}"
-                )
-        else:
-            raise TypeError(f"seed must be an int, a list of ints or None, got {seeds!r}")
+        per = self.check_seeds(seeds)
         fresh = [b for b in idx.tolist() if per[b] is None and self.rngs[b] is None]
         spawned = iter(np.random.SeedSequence().spawn(len(fresh)))
         for b in idx.tolist():
             s = per[b]
             if s is not None:
-                self.rngs[b] = seeding.np_random(int(s))[0]
+                self.rngs[b] = seeding.np_random(s)[0]
             elif self.rngs[b] is None:
                 self.rngs[b] = np.random.Generator(np.random.PCG64(next(spawned)))
+
+    def check_seeds(self, seeds: Seeds) -> list[int | None]:
+        """:meth:`seed`'s seeds -> one checked seed (or None) per platoon; ``TypeError`` /
+        ``ValueError`` naming the seed (and platoon) otherwise. Changes nothing."""
+        B = self.num_platoons
+        if seeds is None:
+            return [None] * B
+        if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+            s = check_seed(seeds)
+            assert s is not None
+            return [s + b for b in range(B)]
+        if isinstance(seeds, Sequence) and not isinstance(seeds, (str, bytes)):
+            per = list(seeds)
+            if len(per) != B:
+                raise ValueError(
+                    f"a list of seeds must have one entry per platoon ({B}), got {len(per)}"
+                )
+            return [check_seed(s, f"seed of platoon {b}") for b, s in enumerate(per)]
+        raise TypeError(f"seed must be an int, a list of ints or None, got {seeds!r}")
 
     def check_initial_states(self, x0: Any, n_reset: int) -> F64:
         """:func:`check_initial_states` for ``n_reset`` platoons, remembering the starts

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from platoon_env.core import information
 from platoon_env.core.config import PlatoonConfig
+from platoon_env.envs.batch import check_seed
 from platoon_env.envs.parallel import PlatoonParallelEnv
 from platoon_env.envs.spaces import adapter_config, joint_action_space, joint_observation_space
 
@@ -103,6 +104,7 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        seed = check_seed(seed)  # refused before gymnasium's generator changes
         super().reset(seed=seed)
         if seed is None and self.par.np_random is None:
             # draw the ParallelEnv's seed from gymnasium's RNG so reset() is seedable

@@ -19,7 +19,7 @@ from platoon_env.core import sim_scalar as sim_one
 from platoon_env.core.config import RL_U_MAX, PlatoonConfig
 from platoon_env.core.model import model_of
 from platoon_env.core.scenarios import paper_example
-from platoon_env.envs.batch import check_count
+from platoon_env.envs.batch import check_count, check_seed
 from platoon_env.envs.spaces import (
     ActionMap,
     action_space,
@@ -227,6 +227,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
                 f"ignoring unknown reset options {sorted(unknown)}; known: ['initial_state']",
                 stacklevel=2,
             )
+        seed = check_seed(seed)  # refused before anything changes
         x0 = None
         if options.get("initial_state") is not None:
             # validated before anything changes, by the config's own check of a start

@@ -182,6 +182,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
             rows = np.flatnonzero(mask)
         if initial_state is not None:  # checked before anything changes
             initial_state = self.batch.check_initial_states(initial_state, rows.size)
+        self.batch.check_seeds(seed)  # refused before anything changes
         int_seed = isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)
         super().reset(seed=int(seed) if int_seed else None)  # type: ignore[arg-type]
         self.batch.seed(seed, rows)

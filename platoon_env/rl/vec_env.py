@@ -38,7 +38,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepRetu
 
 from platoon_env.core import information, sim
 from platoon_env.core.config import PlatoonConfig
-from platoon_env.envs.batch import PlatoonBatch
+from platoon_env.envs.batch import PlatoonBatch, check_seed
 from platoon_env.envs.spaces import ActionMap, action_space, adapter_config, observation_space
 from platoon_env.rl.agent_spec import AgentIO, AgentSpec, feature_space
 
@@ -124,6 +124,11 @@ class PlatoonSB3VecEnv(VecEnv):
 
     # -------------------------------------------------------------- seeding
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seeds of the next :meth:`reset`: ``seed`` s gives platoon b s + b; ``None``
+        fresh entropy. ``seed`` is checked as ``gymnasium.utils.seeding.np_random`` checks
+        one (``None`` or an int >= 0; else ``TypeError``/``ValueError`` naming it), and a
+        refused call leaves the seeds set before as they were."""
+        seed = check_seed(seed)
         if seed is None:
             # fresh entropy; unlike VecEnv.seed, leave numpy's global RNG alone
             seed = int(np.random.SeedSequence().generate_state(1)[0])

@@ -406,3 +406,25 @@ def test_sb3_close_and_whole_env_methods() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         venv.reset()  # usable again after close
+
+
+@pytest.mark.parametrize(("seed", "error"), [(-1, ValueError), (1.5, TypeError),
+                                             ("abc", TypeError), (True, TypeError)])
+def test_seed_is_checked_as_gymnasium_checks_it_and_a_refusal_changes_nothing(seed, error):
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
+
+    venv = PlatoonSB3VecEnv(num_platoons=2)
+    kept = list(venv.seed(4))
+    with pytest.raises(error, match=r"seed must be None or an integer >= 0, got "):
+        venv.seed(seed)
+    assert list(venv._seeds) == kept
+    venv.reset()  # the seeds set before still work
+    assert [r is not None for r in venv.batch.rngs] == [True, True]
+
+
+def test_seed_takes_a_numpy_int_as_the_int():
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
+
+    venv = PlatoonSB3VecEnv(num_platoons=2)
+    assert list(venv.seed(np.int64(3))) == list(venv.seed(3))
+    assert all(type(s) is int for s in venv.seed(np.int64(3)))
