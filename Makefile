@@ -54,7 +54,7 @@ TORCH_INSTALL = -m pip install -q $(if $(TORCH_INDEX_URL),--index-url $(TORCH_IN
 # + torch + the rl and dev extras
 $(VENV)/.full: $(VENV)/.core
 	$(PY) $(TORCH_INSTALL)
-	$(PY) -m pip install -q -e '.[rl,dev,torchrl]' 'torch==$(TORCH_VERSION)'
+	$(PY) -m pip install -q -e '.[rl,dev,torchrl,jax]' 'torch==$(TORCH_VERSION)'
 	touch $@
 
 $(FLOORS_VENV)/.installed: pyproject.toml .ci/floors.py

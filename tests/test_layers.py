@@ -22,6 +22,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("platoon_env.analysis",),
     ("baselines",),
     ("platoon_env.rl",),
+    ("platoon_env.jax",),
     ("platoon_env.zoo",),
     ("platoon_env.frameworks", "platoon_env.reports"),
     ("platoon_env.bench",),

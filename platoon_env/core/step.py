@@ -42,15 +42,57 @@ Python floats).
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from array_api_compat import array_namespace
 
-from platoon_env.core.model import Model
-
-__all__ = ["PIIncrement", "State", "errors", "potential", "reward", "step"]
+__all__ = ["PIIncrement", "State", "StepModel", "errors", "free_errors", "potential", "reward",
+           "step"]
 
 Array = Any  # an Array-API array (numpy, jax.numpy, ...)
+
+
+class StepConfig(Protocol):
+    """The config fields the step reads (a :class:`~platoon_env.core.config.PlatoonConfig`
+    has them); they select branches or are Python scalars, never traced arrays."""
+
+    @property
+    def effort(self) -> str: ...
+    @property
+    def collision_avoidance(self) -> str: ...
+    @property
+    def reward_mode(self) -> str: ...
+    @property
+    def collision_penalty(self) -> float: ...
+    @property
+    def epsilon(self) -> float: ...
+    @property
+    def horizon(self) -> float: ...
+    @property
+    def dt(self) -> float: ...
+
+
+class StepModel(Protocol):
+    """What the step reads from its model: a :class:`~platoon_env.core.model.Model`, or
+    any object with these attributes (the JAX backend passes its arrays this way, so that
+    they can be traced and batched over configs)."""
+
+    @property
+    def config(self) -> StepConfig: ...
+    @property
+    def coeffs(self) -> Any: ...  # StepCoefficients: dt and (N+1,) pa, va, aa, pu, vu, au
+    @property
+    def n_steps(self) -> int: ...  # K
+    @property
+    def tau(self) -> Array: ...  # (N+1,) [s]
+    @property
+    def spacing(self) -> Array: ...  # (N,) d_i [m]
+    @property
+    def safe(self) -> Array: ...  # (N,) r_i [m]
+    @property
+    def omega(self) -> Array: ...  # (N,)
+    @property
+    def mu(self) -> Array: ...  # (N,)
 
 
 class State(NamedTuple):
@@ -70,7 +112,7 @@ class PIIncrement(NamedTuple):
     terminal: Array  # omega_i |y_i(T)|^2 on the last step, else 0
 
 
-def errors(model: Model, x: Array) -> tuple[Array, Array, Array]:
+def errors(model: StepModel, x: Array) -> tuple[Array, Array, Array]:
     """y_i = x_{i-1} - x_i - d_hat_i by component (y_p, y_v, y_a), each (..., N), from
     states x (..., N+1, 3)."""
     xp = array_namespace(x)
@@ -81,7 +123,7 @@ def errors(model: Model, x: Array) -> tuple[Array, Array, Array]:
     return y_p, y_v, y_a
 
 
-def _collision_term(model: Model, y: tuple[Array, Array, Array]) -> Array:
+def _collision_term(model: StepModel, y: tuple[Array, Array, Array]) -> Array:
     """c_i(y) = 1 / (mu_i |y + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col), (..., N)."""
     xp = array_namespace(y[0])
     y_p, y_v, y_a = y
@@ -90,14 +132,14 @@ def _collision_term(model: Model, y: tuple[Array, Array, Array]) -> Array:
     return 1.0 / (xp.asarray(model.mu) * sq + model.config.epsilon)
 
 
-def _terminal_error_cost(model: Model, y: tuple[Array, Array, Array]) -> Array:
+def _terminal_error_cost(model: StepModel, y: tuple[Array, Array, Array]) -> Array:
     """omega_i |y_i|^2, (..., N)."""
     xp = array_namespace(y[0])
     y_p, y_v, y_a = y
     return xp.asarray(model.omega) * (y_p * y_p + y_v * y_v + y_a * y_a)
 
 
-def step(model: Model, state: State, u: Array, u_leader: Array) -> tuple[State, PIIncrement]:
+def step(model: StepModel, state: State, u: Array, u_leader: Array) -> tuple[State, PIIncrement]:
     """One env step of length dt: the next state and each follower's PI increment.
 
     Args:
@@ -158,18 +200,10 @@ def step(model: Model, state: State, u: Array, u_leader: Array) -> tuple[State, 
     return State(x_next, k_next), PIIncrement(effort, collision, penalty, terminal)
 
 
-def potential(model: Model, state: State) -> Array:
-    """The shaping potential Phi(k) = -(omega_i |yhat_i|^2 + C_i(yhat_i)), (..., N).
-
-    yhat_i = e^{sA_{i-1}} x_{i-1} - e^{sA_i} x_i - d_hat_i, s = T - t_k (0 from k = K on),
-    is the error at T if no vehicle applied any more input; C_i is c_i of eq. (cost-col)
-    with "terminal" collision avoidance, else 0. With e^{sA} = [[1, s, c0], [0, 1, c1],
-    [0, 0, c2]] (:func:`platoon_env.core.dynamics.expA`)::
-
-        c2 = e^{-s/tau},   c1 = tau (1 - c2),   c0 = tau^2 (c2 - 1) + tau s
-
-    At k = K, yhat = y(T): Phi(K) is minus the terminal cost.
-    """
+def free_errors(model: StepModel, state: State) -> tuple[Array, Array, Array]:
+    """yhat_i by component (yhat_p, yhat_v, yhat_a), each (..., N): the errors at T if no
+    vehicle applied any more input (the observation's ``pred_*`` fields, and the argument
+    of :func:`potential`, whose docstring gives the formulas)."""
     xp = array_namespace(state.x)
     x, K = state.x, model.n_steps
     k = xp.astype(xp.minimum(xp.asarray(state.k), K), x.dtype)
@@ -181,14 +215,29 @@ def potential(model: Model, state: State) -> Array:
     c0 = tau * tau * (c2 - 1.0) + tau * s
     p, v, a = x[..., 0], x[..., 1], x[..., 2]
     free = xp.stack([p + s * v + c0 * a, v + c1 * a, c2 * a], axis=-1)  # x^free(T)
-    yhat = errors(model, free)
+    return errors(model, free)
+
+
+def potential(model: StepModel, state: State) -> Array:
+    """The shaping potential Phi(k) = -(omega_i |yhat_i|^2 + C_i(yhat_i)), (..., N).
+
+    yhat_i = e^{sA_{i-1}} x_{i-1} - e^{sA_i} x_i - d_hat_i, s = T - t_k (0 from k = K on),
+    is the error at T if no vehicle applied any more input; C_i is c_i of eq. (cost-col)
+    with "terminal" collision avoidance, else 0. With e^{sA} = [[1, s, c0], [0, 1, c1],
+    [0, 0, c2]] (:func:`platoon_env.core.dynamics.expA`)::
+
+        c2 = e^{-s/tau},   c1 = tau (1 - c2),   c0 = tau^2 (c2 - 1) + tau s
+
+    At k = K, yhat = y(T): Phi(K) is minus the terminal cost.
+    """
+    yhat = free_errors(model, state)
     cost = _terminal_error_cost(model, yhat)
     if model.config.collision_avoidance == "terminal":
         cost = cost + _collision_term(model, yhat)
     return -cost
 
 
-def reward(model: Model, state: State, next_state: State, increment: PIIncrement) -> Array:
+def reward(model: StepModel, state: State, next_state: State, increment: PIIncrement) -> Array:
     """The env's reward of the step ``state`` -> ``next_state`` whose PI increment is
     ``increment`` (:func:`step`), (..., N).
 
