@@ -31,6 +31,7 @@ same places, which is why the continuous and the discretised games share one sol
 from __future__ import annotations
 
 import functools
+import os
 import threading
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -349,13 +350,45 @@ def estimated_model_bytes(config: PlatoonConfig) -> int:
     return 8 * (K + 1) * (3 * n_g + 3) + 8 * 16 * config.n_vehicles
 
 
+#: An upper estimate of what one vehicle costs an env [bytes]: the model's per-vehicle
+#: arrays (about 16 floats), the config's per-vehicle tuples of Python floats, the step
+#: state and a ParallelEnv's per-agent observation and info dicts (Python objects of a
+#: few hundred bytes each).
+BYTES_PER_VEHICLE = 4096
+
+
+def machine_memory_bytes() -> int | None:
+    """Physical memory of this machine [bytes], ``None`` where the OS does not say."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_size(config: PlatoonConfig) -> None:
+    """``MemoryError`` naming ``n_followers`` when ``BYTES_PER_VEHICLE`` x (N + 1)
+    exceeds the machine's memory (:func:`machine_memory_bytes`): such a platoon would
+    swap or be killed after minutes of construction, so it is refused before any
+    per-vehicle work."""
+    memory = machine_memory_bytes()
+    need = BYTES_PER_VEHICLE * config.n_vehicles
+    if memory is not None and need > memory:
+        raise MemoryError(
+            f"n_followers = {config.n_followers} needs about {need / 2**30:.1f} GiB "
+            f"({BYTES_PER_VEHICLE} bytes per vehicle), more than this machine's "
+            f"{memory / 2**30:.1f} GiB of memory: use fewer followers"
+        )
+
+
 def make_model(config: PlatoonConfig) -> Model:
     """A fresh :class:`Model` of ``config`` (see :func:`model_of` for the cached one).
 
     Raises:
         MemoryError: the tables would exceed :data:`MODEL_MEMORY_BUDGET` (the message
-            gives the estimate and the fields that drive it).
+            gives the estimate and the fields that drive it), or the platoon would not
+            fit in the machine's memory (:func:`check_size`, naming ``n_followers``).
     """
+    check_size(config)
     need = estimated_model_bytes(config)
     if need > MODEL_MEMORY_BUDGET:
         raise MemoryError(

@@ -23,9 +23,10 @@ from platoon_env.envs.batch import check_count, check_seed
 from platoon_env.envs.spaces import (
     ActionMap,
     action_space,
+    agent_action_spaces,
     agent_name,
+    agent_observation_spaces,
     observation_space,
-    observation_spaces,
     state_space,
 )
 
@@ -178,11 +179,10 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         self.max_cycles = max_cycles
         self.possible_agents = [agent_name(i) for i in range(1, config.n_followers + 1)]
         self.agents: list[AgentID] = []
-        # one object per agent, built once: the same object on every call, and seeding
-        # one agent's space does not reseed another's
-        self.observation_spaces = dict(zip(self.possible_agents, observation_spaces(config),
-                                           strict=True))
-        self.action_spaces = {a: action_space(config) for a in self.possible_agents}
+        # one object per agent, built on first use and then kept: the same object on
+        # every call, and seeding one agent's space does not reseed another's
+        self.observation_spaces = agent_observation_spaces(config, self.possible_agents)
+        self.action_spaces = agent_action_spaces(config, self.possible_agents)
         self.state_space = state_space(config)
         #: validation, clipping and scaling of actions (shared with every adapter)
         self.action_map = ActionMap.of(config)

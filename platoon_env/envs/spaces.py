@@ -17,14 +17,16 @@ else is coerced.
 
 Every Box is float32 with float32 bound arrays, as the observations are, and every call
 returns a new object (an env caches one per agent, so that seeding one agent's space
-leaves the others' alone).
+leaves the others' alone). An env holds its per-agent spaces in an :class:`AgentSpaces`
+mapping, which builds an agent's Box on first use: building 2N Boxes up front dominated
+the construction of a large platoon.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -37,9 +39,12 @@ from platoon_env.core.scenarios import make_config
 
 __all__ = [
     "ActionMap",
+    "AgentSpaces",
     "action_space",
     "adapter_config",
+    "agent_action_spaces",
     "agent_name",
+    "agent_observation_spaces",
     "input_bounds",
     "joint_action_space",
     "joint_observation_space",
@@ -140,6 +145,63 @@ def _observation_bounds(config: PlatoonConfig) -> tuple[NDArray[np.float32], NDA
     low.setflags(write=False)
     high.setflags(write=False)
     return low, high
+
+
+class AgentSpaces(Mapping[str, spaces.Box]):
+    """A read-only mapping agent id -> its Box, each built on first access and then
+    cached: the same object on every lookup (PettingZoo's ``parallel_api_test`` checks
+    identity), one object per agent (seeding one leaves the others alone), and no Box
+    built for an agent nobody asks about.
+
+    Arguments:
+        agents: the agent ids, in order.
+        build: agent index (0-based) -> a new Box for that agent.
+    """
+
+    def __init__(self, agents: Sequence[str], build: Callable[[int], spaces.Box]) -> None:
+        self._index = {a: i for i, a in enumerate(agents)}
+        self._build = build
+        self._built: dict[str, spaces.Box] = {}
+
+    def __getitem__(self, agent: str) -> spaces.Box:
+        box = self._built.get(agent)
+        if box is None:
+            box = self._built[agent] = self._build(self._index[agent])
+        return box
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._index)
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def __contains__(self, agent: object) -> bool:
+        return agent in self._index
+
+    def __repr__(self) -> str:
+        return f"AgentSpaces({len(self)} agents, {len(self._built)} built)"
+
+
+def agent_observation_spaces(config: PlatoonConfig, agents: Sequence[str]) -> AgentSpaces:
+    """Agent k of ``agents`` (follower k+1) -> ``observation_space(config, k + 1)``,
+    built on first access (:class:`AgentSpaces`)."""
+    low, high = _observation_bounds(config)  # every agent's bounds, computed once here
+    return AgentSpaces(agents, functools.partial(_row_box, low, high))
+
+
+def _row_box(low: NDArray[np.float32], high: NDArray[np.float32], k: int) -> spaces.Box:
+    # a module-level function under functools.partial (not a lambda), so an env pickles
+    return _box(low[k], high[k])
+
+
+def _agent_action_box(config: PlatoonConfig, k: int) -> spaces.Box:
+    return action_space(config)
+
+
+def agent_action_spaces(config: PlatoonConfig, agents: Sequence[str]) -> AgentSpaces:
+    """Every agent of ``agents`` -> its own ``action_space(config)``, built on first
+    access (:class:`AgentSpaces`)."""
+    return AgentSpaces(agents, functools.partial(_agent_action_box, config))
 
 
 def action_space(config: PlatoonConfig) -> spaces.Box:
