@@ -13,12 +13,13 @@ policies for a batch of seeds. User guide: ``docs/jax.md``.
 Precision: JAX computes in float32 unless the caller enables float64 with
 ``jax.config.update("jax_enable_x64", True)`` before building the env (this package never
 sets it). With float64 the env reproduces the numpy env's float64 states, rewards and PIs
-to rounding (<= 1e-9 relative). In float32 (the fast default) a state's positions
-(tens to hundreds of metres) carry about 1e-7 relative rounding a step, and the errors
-y = x_{i-1} - x_i - d (differences of those positions) inherit it in absolute terms: on
-``paper_example`` under ``nash_discrete`` the final J_i differ from float64 by a few
-1e-6 relative and the observations by a few 1e-5 m (``docs/jax.md`` gives the figures
-and the command that measures them).
+to rounding (<= 1e-9 relative). In float32 (the fast default) the positions (tens of
+metres) carry about 1e-7 relative rounding a step, and the gaps and errors
+y = x_{i-1} - x_i - d (differences of positions) inherit it in absolute terms: on
+``paper_random`` under ``nash_discrete`` (8 seeds, K = 100 steps) the states differ from
+float64 by up to about 1e-4 m and the final J_i by up to about 1e-4 relative
+(``docs/jax.md``). Enable float64 for evaluation against the numpy env's figures; float32
+is accurate enough to train on.
 
 Seeds: a JAX key and a numpy seed draw different starts and noise; the distributions
 are the same (the tests compare their statistics).

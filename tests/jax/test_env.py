@@ -322,3 +322,19 @@ def test_make_env_refuses_a_non_config():
 
     with pytest.raises(TypeError, match="PlatoonConfig"):
         make_env("paper_example")  # type: ignore[arg-type]
+
+
+def test_under_jaxmarls_own_log_wrapper() -> None:
+    """Where jaxmarl is installed (docs/jax.md: a venv of its own), its LogWrapper runs
+    the env and its returns are -J_i in terminal reward mode."""
+    baselines = pytest.importorskip("jaxmarl.wrappers.baselines")
+    from platoon_env.jax import make_env
+
+    env = baselines.LogWrapper(make_env(horizon=0.5, dt=0.1))
+    obs, st = env.reset(jax.random.PRNGKey(0))
+    acts = {a: jnp.zeros(1) for a in env._env.agents}
+    for _ in range(5):
+        obs, st, rew, done, info = env.step(jax.random.PRNGKey(1), st, acts)
+    assert bool(info["returned_episode"].all())
+    np.testing.assert_allclose(np.asarray(info["returned_episode_returns"]),
+                               -np.asarray(info["pi"]), rtol=1e-6)
