@@ -7,7 +7,7 @@ auto-reset, ``step_env``, ``get_obs``, ``agents``, ``num_agents``,
 is :func:`platoon_env.core.step.step`, traced; the config's arrays come from
 :func:`platoon_env.core.model.model_of` (:mod:`platoon_env.jax.params`), passed as a
 pytree so that ``jax.jit`` and ``jax.vmap`` work over keys and over configs.
-:mod:`platoon_env.jax.rollout` rolls out input tables (open-loop baselines) and JAX
+:mod:`platoon_env.jax.episodes` rolls out input tables (open-loop baselines) and JAX
 policies for a batch of seeds. User guide: ``docs/jax.md``.
 
 Precision: JAX computes in float32 unless the caller enables float64 with

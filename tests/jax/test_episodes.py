@@ -1,4 +1,4 @@
-"""platoon_env.jax.rollout: the jitted rollout of nash_discrete's input tables gives the
+"""platoon_env.jax.episodes: the jitted rollout of nash_discrete's input tables gives the
 numpy rollout's PIs (float64, same starts), and NashConv from the handed-back arrays
 with the numpy best response is the numpy path's; a JAX policy function rolls out too."""
 
@@ -29,7 +29,7 @@ def _x64():  # type: ignore[no-untyped-def]
 
 def test_nash_discrete_table_and_nashconv_match_numpy() -> None:
     from platoon_env.jax import make_env
-    from platoon_env.jax.rollout import baseline_tables, rollout
+    from platoon_env.jax.episodes import baseline_tables, rollout
 
     cfg = game_config(paper_random())
     factory = as_factory("nash_discrete")
@@ -51,7 +51,7 @@ def test_a_jax_policy_rolls_out_for_a_batch_of_keys() -> None:
     """A linear feedback law as a JAX function: one jitted call, B episodes, PIs that
     equal the sum of minus the rewards in terminal reward mode."""
     from platoon_env.jax import make_env
-    from platoon_env.jax.rollout import rollout
+    from platoon_env.jax.episodes import rollout
 
     env = make_env(paper_random(action_scale="normalized", u_max=6.0))
 
