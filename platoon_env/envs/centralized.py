@@ -17,6 +17,7 @@ from platoon_env.core import information
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.envs.batch import check_seed
 from platoon_env.envs.parallel import PlatoonParallelEnv
+from platoon_env.envs.render import declared_modes
 from platoon_env.envs.spaces import adapter_config, joint_action_space, joint_observation_space
 
 __all__ = ["INFO_KEYS", "CentralizedPlatoonEnv", "joint_reward"]
@@ -76,7 +77,9 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     :data:`platoon_env.core.scenarios.PRESETS`, with config-field overrides.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+    metadata: dict[str, Any] = {
+        "render_modes": declared_modes(["human", "rgb_array"]), "render_fps": 20,
+    }
 
     def __init__(
         self,

@@ -20,6 +20,7 @@ from platoon_env.core.config import RL_U_MAX, PlatoonConfig
 from platoon_env.core.model import model_of
 from platoon_env.core.scenarios import paper_example
 from platoon_env.envs.batch import check_count, check_seed
+from platoon_env.envs.render import declared_modes
 from platoon_env.envs.spaces import (
     ActionMap,
     action_space,
@@ -148,7 +149,7 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
 
     metadata: dict[str, Any] = {
         "name": "platoon_v0",
-        "render_modes": ["human", "rgb_array"],
+        "render_modes": declared_modes(["human", "rgb_array"]),
         "render_fps": 20,
         "is_parallelizable": True,
     }
@@ -168,9 +169,9 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
             config = config.replace(**overrides)
         if not isinstance(config, PlatoonConfig):
             raise TypeError(f"config must be a PlatoonConfig, got {type(config).__name__}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and render_mode not in ["human", "rgb_array"]:
             raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                "render_mode must be one of ['human', 'rgb_array'] or None, "
                 f"got {render_mode!r}"
             )
         self.config = config
@@ -400,13 +401,15 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
         ``ParallelPettingZooEnv.render()`` calls ``render(self.render_mode)``, its own
         attribute, ``None`` unless set, so through it the env's mode applies too.
         ``"rgb_array"`` returns an (H, W, 3) uint8 frame, ``"human"`` shows it and
-        returns ``None``.
+        returns ``None`` (with no display it warns once per env and draws nothing).
+        Without matplotlib (the ``plot`` extra) both raise
+        ``gymnasium.error.DependencyNotInstalled`` naming the install line.
         """
         if mode is None:
             mode = self.render_mode
-        elif mode not in self.metadata["render_modes"]:
+        elif mode not in ["human", "rgb_array"]:
             raise ValueError(
-                f"render mode must be one of {self.metadata['render_modes']} or None, "
+                "render mode must be one of ['human', 'rgb_array'] or None, "
                 f"got {mode!r}"
             )
         if mode is None:
@@ -415,6 +418,8 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
             raise RuntimeError("render() called before reset()")
         from platoon_env.envs import render as _render
 
+        if mode == "human" and isinstance(self._viewer, _render.NoDisplay):
+            return None  # no display: warned once, frames dropped
         frame = _render.frame(self.config, self.sim_state.x[0], self.t)
         if mode == "rgb_array":
             return frame

@@ -1,10 +1,16 @@
-"""Frames of the platoon on the road. matplotlib is imported lazily, only here."""
+"""Frames of the platoon on the road. matplotlib is imported lazily, only here, and only
+when a frame is drawn: the core install (no ``plot`` extra) builds, steps and passes the
+upstream checkers without it, and rendering without it raises
+``gymnasium.error.DependencyNotInstalled`` with the install line."""
 
 from __future__ import annotations
 
+import warnings
+from types import ModuleType
 from typing import Any
 
 import numpy as np
+from gymnasium.error import DependencyNotInstalled
 from numpy.typing import NDArray
 
 from platoon_env.core.config import PlatoonConfig
@@ -17,9 +23,9 @@ def frame(config: PlatoonConfig, x: NDArray[np.float64], t: float) -> NDArray[np
     each follower should be (d_i behind its predecessor) and a bar shows its spacing
     error y_p (red: too close, blue: too far); the safe distance r_i is shaded.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
+    _require_matplotlib()
+    # the Agg canvas is used explicitly, without switching matplotlib's global backend
+    # (which would leave a later human render with no window)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -54,11 +60,69 @@ def frame(config: PlatoonConfig, x: NDArray[np.float64], t: float) -> NDArray[np
     return img.astype(np.uint8)
 
 
+def declared_modes(modes: list[str]) -> list[str]:
+    """The render modes an env declares in ``metadata["render_modes"]``: ``modes`` where
+    matplotlib is installed, none without it, so that the upstream checkers (which render
+    every declared mode) pass on the core install. Looked up, not imported."""
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec("matplotlib") is not None
+    except (ImportError, ValueError):  # a blocked import: sys.modules["matplotlib"] = None
+        found = False
+    return list(modes) if found else []
+
+
+#: The install line of rendering's extra, in every DependencyNotInstalled it raises.
+INSTALL_LINE = "pip install 'platoon-env[plot]'"
+
+
+def _require_matplotlib() -> ModuleType:
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise DependencyNotInstalled(
+            f"rendering needs matplotlib, which is not installed: {INSTALL_LINE}"
+        ) from exc
+    return matplotlib
+
+
+class NoDisplay:
+    """The viewer of a human render where matplotlib has no interactive backend (no
+    display): frames are dropped, and the env was warned once, when it was made."""
+
+
+def _interactive(backend: str) -> bool:
+    try:
+        from matplotlib.backends import BackendFilter, backend_registry
+
+        names = backend_registry.list_builtin(BackendFilter.INTERACTIVE)
+    except ImportError:  # matplotlib < 3.9
+        from matplotlib import rcsetup
+
+        names = rcsetup.interactive_bk  # type: ignore[attr-defined]
+    return backend.lower() in {b.lower() for b in names}
+
+
 def show(img: NDArray[np.uint8], viewer: Any) -> Any:
-    """Show a frame in a matplotlib window (``render_mode="human"``); returns the viewer."""
+    """Show a frame in a matplotlib window (``render_mode="human"``); returns the viewer
+    to pass next time. Without an interactive backend (no display) it warns once, on the
+    first frame, and returns a :class:`NoDisplay` viewer that drops later frames."""
+    if isinstance(viewer, NoDisplay):
+        return viewer
+    _require_matplotlib()
     import matplotlib.pyplot as plt
 
     if viewer is None:
+        backend = plt.get_backend()
+        if not _interactive(backend):
+            warnings.warn(
+                f"render_mode='human' cannot show frames: matplotlib's backend {backend!r} "
+                "is not interactive (no display?); use render_mode='rgb_array' to get "
+                "the frames, or set MPLBACKEND to an interactive backend",
+                stacklevel=3,
+            )
+            return NoDisplay()
         fig, ax = plt.subplots(figsize=(img.shape[1] / 80, img.shape[0] / 80), dpi=80)
         ax.axis("off")
         handle = ax.imshow(img)
@@ -71,6 +135,8 @@ def show(img: NDArray[np.uint8], viewer: Any) -> Any:
 
 
 def close(viewer: Any) -> None:
+    if isinstance(viewer, NoDisplay):
+        return
     import matplotlib.pyplot as plt
 
     plt.close(viewer[0])

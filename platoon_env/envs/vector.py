@@ -47,6 +47,7 @@ from platoon_env.core import sim
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.envs.batch import PlatoonBatch, Seeds
 from platoon_env.envs.centralized import INFO_KEYS, joint_reward
+from platoon_env.envs.render import declared_modes
 from platoon_env.envs.spaces import (
     ActionMap,
     adapter_config,
@@ -120,7 +121,7 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
 
     metadata: dict[str, Any] = {
         "autoreset_mode": AutoresetMode.NEXT_STEP,
-        "render_modes": ["rgb_array"],
+        "render_modes": declared_modes(["rgb_array"]),
         "render_fps": 20,
     }
 
@@ -133,9 +134,9 @@ class PlatoonVectorEnv(VectorEnv[F32, F32, NDArray[Any]]):
         **overrides: Any,
     ) -> None:
         config = adapter_config(config, scenario, overrides)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and render_mode not in ["rgb_array"]:
             raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                "render_mode must be one of ['rgb_array'] or None, "
                 f"got {render_mode!r}"
             )
         self.config = config

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 
@@ -31,7 +32,8 @@ def test_gym_make_without_prior_import() -> None:
 def test_check_env_passes(gid: str) -> None:
     env = gym.make(gid, horizon=2.0) if gid.endswith("Platoon-v0") else gym.make(gid)
     check_env(env.unwrapped, skip_render_check=True)
-    check_env(gym.make(gid, render_mode="rgb_array", dt=0.5), skip_render_check=False)
+    if importlib.util.find_spec("matplotlib") is not None:  # the plot extra renders
+        check_env(gym.make(gid, render_mode="rgb_array", dt=0.5), skip_render_check=False)
 
 
 def test_centralized_reward_is_sum_and_info_arrays() -> None:
