@@ -428,3 +428,24 @@ def test_seed_takes_a_numpy_int_as_the_int():
     venv = PlatoonSB3VecEnv(num_platoons=2)
     assert list(venv.seed(np.int64(3))) == list(venv.seed(3))
     assert all(type(s) is int for s in venv.seed(np.int64(3)))
+
+
+def test_a_topologys_16_field_observation_runs_through_the_vec_env():
+    """docs/information.md: the SB3 VecEnv takes a topology's 16 fields, equal to the
+    ParallelEnv's observations of the platoon seeded s + b."""
+    from platoon_env.core.scenarios import make_config
+    from platoon_env.envs.parallel import PlatoonParallelEnv
+    from platoon_env.rl.vec_env import PlatoonSB3VecEnv
+
+    cfg = make_config("leader_braking_plf", action_scale="normalized")
+    venv = PlatoonSB3VecEnv(num_platoons=2, config=cfg)
+    assert venv.obs_dim == 16 and venv.observation_space.shape == (16,)
+    venv.seed(5)
+    obs = venv.reset()
+    n = cfg.n_followers
+    for b in range(2):
+        par = PlatoonParallelEnv(cfg)
+        ref, _ = par.reset(seed=5 + b)
+        np.testing.assert_array_equal(obs[b * n:(b + 1) * n], np.stack(list(ref.values())))
+    venv.step_async(np.zeros((venv.num_envs, 1), np.float32))
+    assert venv.step_wait()[0].shape == (venv.num_envs, 16)
