@@ -95,7 +95,11 @@ def test_terminal_root_below_the_first_grid_point(
     ref = scipy.optimize.minimize(_h, e_lq, args=(W, e_free, omega, mu, eps, sh),
                                   method="BFGS", options={"gtol": 1e-12 * (1 + e_free0)})
     assert br.cost == pytest.approx(ref.fun, rel=1e-10)
-    np.testing.assert_allclose(br.e, ref.x, rtol=1e-6, atol=1e-9 * (1 + e_free0))
+    # The minimum is flat: a cost known to a relative 1e-10 fixes the point only to
+    # about sqrt(1e-10) = 1e-5 of its scale, and where in that valley BFGS stops depends
+    # on the CPU's floating point (AVX-512 vs AVX2 differ there by 1.6e-6). The point is
+    # pinned by what is well conditioned: the cost (above) and stationarity (below).
+    np.testing.assert_allclose(br.e, ref.x, rtol=1e-4, atol=1e-9 * (1 + e_free0))
     assert br.min_curvature > 0
     # the answer is stationary: grad h = 0, written out independently, to round-off
     # relative to its terms
