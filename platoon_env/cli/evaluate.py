@@ -6,8 +6,10 @@ Use :func:`add_evaluate_arguments` on any ``argparse`` (sub)parser and
 :func:`run_evaluate` as its handler; :func:`evaluate_main` is the stand-alone command.
 
 Exit codes: 0 (also when some policy raised: its row says so), 1 with ``--strict`` when
-some row is an error row, 2 for a bad argument (one usage line naming it), 130 on
-Ctrl-C.
+some row is an error row, or when a model file is damaged (one line naming it), 2 for a
+bad argument (one usage line naming it), 130 on Ctrl-C. :func:`validate_evaluate`
+checks the output folder and every model file before the evaluation starts; the tables
+and plots appear in ``--out`` together, each file replaced atomically.
 """
 
 from __future__ import annotations
@@ -20,11 +22,21 @@ from pathlib import Path
 
 from platoon_env.analysis.evaluation import EvaluationTable, format_markdown, write_tables
 from platoon_env.analysis.rollout import Rollout
-from platoon_env.cli.args import EXIT_INTERRUPTED, out_dir, scenario_name, seeds_arg
+from platoon_env.cli.args import (
+    EXIT_INTERRUPTED,
+    EXIT_RUNTIME,
+    EXIT_USAGE,
+    UsageError,
+    closest,
+    out_dir,
+    scenario_name,
+    seeds_arg,
+)
 from platoon_env.zoo import evaluate
 from platoon_env.zoo.specs import SHIPPED_POLICY, default_policies, is_model_path
 
-__all__ = ["add_evaluate_arguments", "evaluate_main", "policy_arg", "run_evaluate"]
+__all__ = ["add_evaluate_arguments", "evaluate_main", "policy_arg", "run_evaluate",
+           "validate_evaluate"]
 
 _GROUPS = ("all", "baselines")
 
@@ -37,8 +49,13 @@ def policy_arg(text: str) -> str:
         return text
     if is_model_path(text):
         path = Path(text)
-        bundle = path if path.suffix == ".zip" else path.with_name(path.name + ".zip")
-        if not bundle.is_file():  # what platoon_env.rl.load_policy will open
+        if path.suffix == ".npz":  # the numpy export runs on its own
+            bundle = path
+        else:
+            bundle = path if path.suffix == ".zip" else path.with_name(path.name + ".zip")
+            if not bundle.is_file() and bundle.with_suffix(".npz").is_file():
+                bundle = bundle.with_suffix(".npz")
+        if not bundle.is_file():  # what platoon_env.zoo.specs.make_policy will open
             raise argparse.ArgumentTypeError(f"model file not found: {str(bundle)!r}")
         return text
     from baselines import available_baselines
@@ -47,14 +64,15 @@ def policy_arg(text: str) -> str:
         raise argparse.ArgumentTypeError(
             f"unknown policy {text!r}: not a baseline (see baselines.available_baselines()), "
             f"{SHIPPED_POLICY!r}, {' or '.join(repr(g) for g in _GROUPS)}, or a model path "
-            "(*.zip)")
+            "(*.zip or *.npz)")
     return text
 
 
 def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The evaluation options on an ``argparse`` (sub)parser."""
     p.add_argument("--policies", nargs="+", default=None, metavar="POLICY", type=policy_arg,
-                   help="baseline names, saved models (*.zip), 'ppo_shipped', 'all' (every "
+                   help="baseline names, saved models (*.zip, or their numpy export "
+                        "*.npz), 'ppo_shipped', 'all' (every "
                         "baseline incl. closed-loop variants) or 'baselines' (every open-loop "
                         "baseline); default: every baseline and the shipped agent")
     p.add_argument("--scenarios", nargs="+", default=["paper_random"], type=scenario_name,
@@ -68,7 +86,8 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--plot-policies", nargs="+", default=None, metavar="POLICY",
                    help="with --plots: only these policies' rollouts (default: all)")
     p.add_argument("--out", default="out/evaluation", type=out_dir, help="output folder")
-    p.add_argument("--stem", default="evaluation", help="file name stem of the tables")
+    p.add_argument("--stem", default="evaluation", type=_stem,
+                   help="file name stem of the tables")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the rollouts and NashConv as Ray tasks "
                         "(platoon_env.frameworks.ray_eval; needs ray): on a local Ray, or on "
@@ -77,6 +96,46 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
                    help="exit with status 1 if some policy raised (its row is an error row; "
                         "without --strict the table is written and the status is 0)")
     return p
+
+
+def _stem(text: str) -> str:
+    """argparse ``type=`` of a file name stem: a plain name, no folder part."""
+    if not text or text in (".", "..") or "/" in text or "\\" in text or "\0" in text:
+        raise argparse.ArgumentTypeError(f"expected a file name without a folder, got {text!r}")
+    return text
+
+
+def validate_evaluate(args: argparse.Namespace) -> list[str]:
+    """The checks before an evaluation starts; returns the expanded policy specs.
+
+    Raises:
+        UsageError: ``--out`` cannot receive the tables (a folder where a table goes,
+            a file on the way) or ``--plot-policies`` names no evaluated policy.
+        platoon_env.rl.numpy_actor.ModelFileError: a model file is damaged (named).
+    """
+    from platoon_env.core.files import check_output_dir
+    from platoon_env.zoo.specs import spec_label
+
+    policies = _expand_policies(args.policies)
+    files = tuple(f"{args.stem}.{ext}" for ext in ("md", "csv", "json"))
+    problem = check_output_dir(args.out, files=files)
+    plots = Path(args.out) / "plots"
+    if problem is None and args.plots and plots.exists() and not plots.is_dir():
+        problem = f"{str(plots)!r} is a file; the plots folder needs its place"
+    if problem is not None:
+        raise UsageError(f"argument --out: {problem}")
+    labels = [spec_label(p) for p in policies]
+    for name in args.plot_policies or []:
+        if name not in labels:
+            raise UsageError(f"argument --plot-policies: {name!r} is not among the evaluated "
+                             f"policies{closest(name, labels)}")
+    for spec in policies:
+        if spec == SHIPPED_POLICY or is_model_path(spec):
+            from platoon_env.rl.numpy_actor import verify_model_file
+            from platoon_env.rl.sb3_policy import shipped_model_path
+
+            verify_model_file(shipped_model_path() if spec == SHIPPED_POLICY else spec)
+    return policies
 
 
 def _expand_policies(specs: Sequence[str] | None) -> list[str]:
@@ -96,7 +155,16 @@ def _expand_policies(specs: Sequence[str] | None) -> list[str]:
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of :func:`add_evaluate_arguments`: evaluate, print, write tables (and
     plots); returns the exit status."""
-    policies = _expand_policies(args.policies)
+    from platoon_env.rl.numpy_actor import ModelFileError
+
+    try:
+        policies = getattr(args, "validated", None) or validate_evaluate(args)
+    except UsageError as exc:
+        print(f"platoon-env evaluate: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (ModelFileError, FileNotFoundError) as exc:
+        print(f"platoon-env evaluate: error: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
     seeds = list(args.seeds)
     rolls: dict[tuple[str, str], list[Rollout]] | None = {} if args.plots else None
     print(f"evaluating {len(policies)} policies on {args.scenarios}, {len(seeds)} seeds",
@@ -115,16 +183,22 @@ def run_evaluate(args: argparse.Namespace) -> int:
         table = evaluate(policies, args.scenarios, seeds, nashconv=not args.no_nashconv,
                          progress=True, rollouts=rolls)
     print(format_markdown(table))
-    paths = write_tables(table, args.out, stem=args.stem)
-    print("wrote " + ", ".join(str(p) for p in paths.values()))
-    if rolls is not None:
-        from platoon_env.reports.plots import write_plots
+    from platoon_env.reports.reproduction import staged_folder
 
-        chosen = _first_only(rolls)
-        if args.plot_policies:
-            chosen = {k: v for k, v in chosen.items() if k[0] in args.plot_policies}
-        figs = write_plots(chosen, Path(args.out) / "plots", table)
-        print(f"wrote {len(figs)} figures to {Path(args.out) / 'plots'}")
+    out = Path(args.out)
+    with staged_folder(out) as work:  # all files appear together, each one atomically
+        paths = write_tables(table, work, stem=args.stem)
+        figs = []
+        if rolls is not None:
+            from platoon_env.reports.plots import write_plots
+
+            chosen = _first_only(rolls)
+            if args.plot_policies:
+                chosen = {k: v for k, v in chosen.items() if k[0] in args.plot_policies}
+            figs = write_plots(chosen, work / "plots", table)
+    print("wrote " + ", ".join(str(out / p.name) for p in paths.values()))
+    if rolls is not None:
+        print(f"wrote {len(figs)} figures to {out / 'plots'}")
     print(f"evaluation took {time.perf_counter() - t0:.1f} s")
     report_errors(table)
     return 1 if table.errors and args.strict else 0

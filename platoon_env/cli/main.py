@@ -1,7 +1,11 @@
 """The ``platoon-env`` command line. Library logic lives in the package; this is glue.
 
-Every bad argument is one usage line naming it (exit status 2); Ctrl-C ends a command
-with one line on stderr and exit status 130 (no traceback).
+Every bad argument is one usage line naming it (exit status 2), found before any work
+starts (:func:`validate`: the arguments, every output location, every file the command
+reads); a failure at run time is one line naming what failed (exit status 1); Ctrl-C
+ends a command with one line on stderr and exit status 130, SIGTERM during training with
+143; never a traceback (``PLATOON_ENV_TRACEBACK=1`` shows it). ``--dry-run`` (before or
+after the subcommand) stops after the validation: exit 0 when the command would start.
 
 Subcommands:
   reproduce  the main job: the paper's Section V example in the env, every controller
@@ -16,11 +20,20 @@ Subcommands:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
-from platoon_env.cli.args import EXIT_INTERRUPTED, non_negative_int, out_dir
+from platoon_env.cli.args import (
+    EXIT_INTERRUPTED,
+    EXIT_RUNTIME,
+    EXIT_USAGE,
+    UsageError,
+    non_negative_int,
+    out_dir,
+)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -90,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "multi-agent RL environment: reproduce the paper, train, evaluate, "
                     "benchmark.",
     )
+    p.add_argument("--dry-run", action="store_true",
+                   help="check the arguments, output locations and input files, then stop "
+                        "(exit 0 when the command would start)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser(
@@ -154,20 +170,117 @@ def build_parser() -> argparse.ArgumentParser:
                        "evaluator's cost (nashconv) or the RL targets (rl).")
     add_bench_arguments(b)
     b.set_defaults(func=_bench)
+    for name, subparser in sub.choices.items():
+        if name != "bench":  # bench's suites parse what follows them: --dry-run goes first
+            subparser.add_argument("--dry-run", action="store_true", default=argparse.SUPPRESS,
+                                   help="check everything, then stop (see platoon-env -h)")
     return p
+
+
+def validate(args: argparse.Namespace) -> None:
+    """The checks of a parsed command line that argparse cannot make, before any work:
+    output locations (writable, nothing in the way of the files the command writes) and
+    the files it reads (config, checkpoint, normaliser, models: present and readable).
+
+    What a check computes is kept in ``args.validated`` for the handler.
+
+    Raises:
+        UsageError: a bad argument (exit status 2).
+        FileNotFoundError, ValueError subclasses naming a damaged file
+        (``ModelFileError``, ``CheckpointError``): exit status 1.
+    """
+    cmd = args.command
+    if cmd == "reproduce":
+        from platoon_env.reports.reproduction import check_report_folder
+
+        problem = check_report_folder(args.out)
+        if problem is not None:
+            raise UsageError(f"argument --out: {problem}")
+    elif cmd == "train":
+        from platoon_env.cli.train import validate_train
+
+        args.validated = validate_train(args)
+    elif cmd == "best-response":
+        from platoon_env.cli.train import validate_best_response
+
+        validate_best_response(args)
+    elif cmd == "evaluate":
+        from platoon_env.cli.evaluate import validate_evaluate
+
+        args.validated = validate_evaluate(args)
+    elif cmd == "export":
+        from platoon_env.rl.export import validate_export
+        from platoon_env.rl.numpy_actor import ModelFileError
+
+        try:
+            validate_export(args)
+        except ModelFileError:
+            raise
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    elif cmd == "bench":
+        from platoon_env.core.files import check_output_dir, check_output_file
+
+        if getattr(args, "json", None):
+            problem = check_output_file(args.json)
+            if problem is not None:
+                raise UsageError(f"argument --json: {problem}")
+        if getattr(args, "suite", None) == "rl":
+            problem = check_output_dir(args.out, files=("bench_rl.json",))
+            if problem is not None:
+                raise UsageError(f"argument --out: {problem}")
+            if args.model is not None and not Path(args.model).is_file():
+                raise UsageError(f"argument --model: file not found: {str(args.model)!r}")
+
+
+def _fail(prog: str, exc: BaseException, code: int, kind: bool = False) -> SystemExit:
+    """One line on stderr for ``exc`` (its type too with ``kind``), as the exit status
+    ``code``; ``PLATOON_ENV_TRACEBACK=1`` re-raises it instead."""
+    if os.environ.get("PLATOON_ENV_TRACEBACK"):
+        raise exc
+    text = " ".join(str(exc).split()) or "(no message)"
+    print(f"{prog}: error: {type(exc).__name__ + ': ' if kind else ''}{text}", file=sys.stderr)
+    return SystemExit(code)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand; returns its exit status (a bad argument raises
-    ``SystemExit(2)``, Ctrl-C ``SystemExit(130)`` after one line on stderr)."""
+    ``SystemExit(2)``, a damaged input file ``SystemExit(1)``, Ctrl-C
+    ``SystemExit(130)``, each after one line on stderr).
+
+    As the program (``argv`` None: the ``platoon-env`` script), any other failure of the
+    work is one line and ``SystemExit(1)`` too; called with ``argv`` it propagates, for
+    the caller to handle."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    prog = f"platoon-env {args.command}"
+    try:
+        validate(args)
+    except UsageError as exc:
+        raise _fail(prog, exc, EXIT_USAGE) from None
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    except ImportError as exc:  # an extra the command needs is not installed
+        raise _fail(prog, exc, EXIT_RUNTIME) from None
+    except (OSError, ValueError) as exc:  # a damaged input file, named in the message
+        raise _fail(prog, exc, EXIT_RUNTIME) from None
+    if args.dry_run:
+        print(f"{prog}: arguments, output locations and input files are valid (dry run: "
+              "nothing computed)")
+        return 0
     t0 = time.perf_counter()
     try:
         rc = int(args.func(args))
     except KeyboardInterrupt:
-        print(f"platoon-env {args.command}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted", file=sys.stderr)
         raise SystemExit(EXIT_INTERRUPTED) from None
+    except UsageError as exc:
+        raise _fail(prog, exc, EXIT_USAGE) from None
+    except Exception as exc:
+        if argv is not None:  # called as a function: the caller handles the exception
+            raise
+        raise _fail(prog, exc, EXIT_RUNTIME, kind=True) from None
     print(f"[platoon-env {args.command}] done in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
     return rc

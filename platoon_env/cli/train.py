@@ -5,7 +5,9 @@ Importing this module does not import torch or stable-baselines3; the handlers d
 :func:`add_train_arguments` / :func:`add_best_response_arguments` on any ``argparse``
 (sub)parser and :func:`run_train` / :func:`run_best_response` as their handlers. A bad
 value is a one-line usage error naming the argument (exit 2); Ctrl-C during training
-saves a checkpoint and ends with one line on stderr and exit 130.
+saves a checkpoint and ends with one line on stderr and exit 130 (SIGTERM: the same
+checkpoint, exit 143). :func:`validate_train` checks everything a run reads (the config
+file, the checkpoint to resume, the scenario's fields) before the work starts.
 """
 
 from __future__ import annotations
@@ -20,9 +22,15 @@ from typing import Any
 
 from platoon_env.cli.args import (
     EXIT_INTERRUPTED,
+    EXIT_RUNTIME,
+    EXIT_USAGE,
+    UsageError,
+    closest,
+    existing_file,
     non_negative_int,
     out_dir,
     parse_seeds,
+    scenario_name,
     seeds_arg,
 )
 
@@ -34,6 +42,8 @@ __all__ = [
     "run_best_response",
     "run_train",
     "train_main",
+    "validate_best_response",
+    "validate_train",
 ]
 
 LAW_CHOICES = ("lq_hold", "lq_v2v", "none")
@@ -43,9 +53,11 @@ def _kv(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     key, value = text.split("=", 1)
+    if not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r} (no key)")
     try:
         parsed: Any = json.loads(value)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         parsed = value
     return key.strip(), parsed
 
@@ -91,7 +103,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--steps", dest="total_timesteps", type=positive_int, default=None,
                    help="total SB3 timesteps, one per follower and env step "
                         "(default: the shipped setting)")
-    p.add_argument("--seed", type=int, default=None, help="run seed (default: 0)")
+    p.add_argument("--seed", type=non_negative_int, default=None, help="run seed (default: 0)")
     p.add_argument("--platoons", dest="n_platoons", type=positive_int, default=None,
                    help="platoons in the vector env; sub-envs = platoons x followers "
                         "(default: 32 for PPO, 8 for SAC/TD3)")
@@ -129,7 +141,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="timesteps between checkpoints (0: none)")
     p.add_argument("--threads", dest="torch_threads", type=positive_int, default=None,
                    help="torch threads (default: 1)")
-    p.add_argument("--config", type=Path, default=None,
+    p.add_argument("--config", type=existing_file, default=None,
                    help="JSON file of training settings (TrainConfig fields, or a run's "
                         "train_config.json); command-line options override it")
     p.add_argument("--resume", type=Path, default=None,
@@ -149,8 +161,47 @@ def _run_dir_of(resume: Path) -> Path:
     return resume.parent.parent if resume.parent.name == "checkpoints" else resume.parent
 
 
+def check_config_fields(overrides: dict[str, Any], option: str = "--set") -> None:
+    """:class:`UsageError` naming the first key of ``overrides`` that is no
+    :class:`~platoon_env.core.config.PlatoonConfig` field, with the nearest valid names."""
+    import dataclasses
+
+    from platoon_env.core.config import PlatoonConfig
+
+    fields = [f.name for f in dataclasses.fields(PlatoonConfig)]
+    for key in overrides:
+        if key not in fields:
+            raise UsageError(f"argument {option}: {key!r} is not a scenario config field"
+                             f"{closest(key, fields)} (fields: "
+                             "platoon_env.core.config.PlatoonConfig)")
+
+
+def _read_config_file(source: Path, option: str = "--config") -> dict[str, Any]:
+    try:
+        d = json.loads(Path(source).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"argument {option}: cannot read {str(source)!r}: {exc}") from None
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise UsageError(f"argument {option}: {str(source)!r} is not JSON ({exc}; "
+                         "truncated?)") from None
+    d = d.get("train_config", d) if isinstance(d, dict) else d
+    if not isinstance(d, dict):
+        raise UsageError(f"argument {option}: {str(source)!r} holds a JSON "
+                         f"{type(d).__name__}, not an object of training settings")
+    for key in ("scenario_overrides", "hyperparams", "policy_kwargs"):
+        if not isinstance(d.get(key, {}), dict):
+            raise UsageError(f"argument {option}: {str(source)!r}: {key} must be an object")
+    return dict(d)
+
+
 def config_from_args(args: argparse.Namespace) -> Any:
-    """The :class:`~platoon_env.rl.training.TrainConfig` the options describe."""
+    """The :class:`~platoon_env.rl.training.TrainConfig` the options describe.
+
+    Raises:
+        UsageError: a bad option, a misspelt ``--set`` field (with the nearest names),
+            a ``--config`` file that is not JSON training settings, or a value the
+            config refuses (its message names the field).
+    """
     from platoon_env.rl.training import TrainConfig
 
     base: dict[str, Any] = {}
@@ -161,8 +212,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         if cand.exists():
             source = cand
     if source is not None:
-        d = json.loads(Path(source).read_text())
-        base = dict(d.get("train_config", d))
+        base = _read_config_file(Path(source), "--config" if args.config else "--resume")
     for key in ("algo", "scenario", "total_timesteps", "seed", "n_platoons", "action_bound",
                 "residual_scale", "observation", "reward", "lr_schedule", "eval_freq",
                 "checkpoint_freq", "torch_threads"):
@@ -179,7 +229,20 @@ def config_from_args(args: argparse.Namespace) -> Any:
             merged = dict(base.get(key, {}))
             merged.update(items)
             base[key] = merged
-    return TrainConfig.from_dict(base)
+    option = "--set" if args.scenario_overrides else "--config"
+    overrides = base.get("scenario_overrides", {})
+    check_config_fields(overrides, option)
+    if overrides:
+        from platoon_env.core.scenarios import make_config
+
+        try:  # the field's own check, reported as the option that set it
+            make_config(str(base.get("scenario", "paper_random")), **overrides)
+        except (ValueError, TypeError) as exc:
+            raise UsageError(f"argument {option}: {exc}") from None
+    try:
+        return TrainConfig.from_dict(base)
+    except (ValueError, TypeError) as exc:
+        raise UsageError(str(exc)) from None
 
 
 def out_of(args: argparse.Namespace) -> Path:
@@ -191,34 +254,75 @@ def out_of(args: argparse.Namespace) -> Path:
     return Path("runs/ppo")
 
 
-def _interrupted(prog: str, out: Path) -> SystemExit:
-    print(f"{prog}: interrupted; checkpoint saved in {out / 'checkpoints'}, continue with "
+def _interrupted(prog: str, out: Path, signum: int | None = None) -> SystemExit:
+    import signal
+
+    what = "interrupted" if signum is None else f"stopped by {signal.Signals(signum).name}"
+    print(f"{prog}: {what}; checkpoint saved in {out / 'checkpoints'}, continue with "
           f"--resume {out}", file=sys.stderr)
-    return SystemExit(EXIT_INTERRUPTED)
+    return SystemExit(EXIT_INTERRUPTED if signum is None else 128 + signum)
+
+
+def validate_train(args: argparse.Namespace) -> tuple[Any, Path, Path | None, int]:
+    """Everything a training run reads, checked before it starts:
+    ``(train_config, run_dir, resume_bundle, timesteps_done)``.
+
+    The config file and ``--set`` fields (:func:`config_from_args`), the run directory,
+    and with ``--resume`` the checkpoint it continues from, verified against its manifest
+    (:func:`platoon_env.rl.training.resume_point`, which says on stderr which damaged
+    checkpoints it skips).
+
+    Raises:
+        UsageError: a bad option or nothing to resume.
+        platoon_env.rl.training.CheckpointError: every checkpoint is damaged (a runtime
+            error: the files exist but are broken).
+    """
+    from platoon_env.core.files import check_output_dir
+    from platoon_env.rl.training import checkpoint_timesteps, resume_point
+
+    tc = config_from_args(args)
+    out = out_of(args)
+    problem = check_output_dir(out)
+    if problem is not None:
+        raise UsageError(f"argument --out: {problem}")
+    if args.resume is None:
+        return tc, out, None, 0
+    try:
+        bundle = resume_point(args.resume)
+    except FileNotFoundError as exc:
+        raise UsageError(f"argument --resume: {exc}") from None
+    return tc, out, bundle, max(checkpoint_timesteps(bundle), 0)
 
 
 def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
     """Handler of :func:`add_train_arguments` (Ctrl-C: ``SystemExit(130)`` after one
-    line on stderr)."""
-    from platoon_env.rl.training import train
+    line on stderr; SIGTERM: ``SystemExit(143)``). A run that already holds
+    ``--steps`` timesteps says so and exits 0 without training."""
+    from platoon_env.rl.training import CheckpointError, TrainingTerminated, train
 
     try:
-        tc = config_from_args(args)
-    except ValueError as exc:
+        tc, out, bundle, done = getattr(args, "validated", None) or validate_train(args)
+    except UsageError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    out = out_of(args)
+        raise SystemExit(EXIT_USAGE) from None
+    except CheckpointError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(EXIT_RUNTIME) from None
+    if bundle is not None and done >= tc.total_timesteps:
+        print(f"nothing left to train: {bundle} holds {done} timesteps, --steps asks for "
+              f"{tc.total_timesteps}; raise --steps to continue the run", flush=True)
+        return 0
     command = " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]])
     try:
-        train(tc, out, resume=args.resume, progress_bar=not args.no_progress,
+        train(tc, out, resume=bundle, progress_bar=not args.no_progress,
               command=command)
+    except TrainingTerminated as exc:
+        raise _interrupted(prog, out, exc.signum) from None
     except KeyboardInterrupt:
         raise _interrupted(prog, out) from None
-    except FileNotFoundError as exc:
-        if args.resume is None:
-            raise
-        print(f"{prog}: error: argument --resume: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+    except CheckpointError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(EXIT_RUNTIME) from None
     return 0
 
 
@@ -241,10 +345,12 @@ def add_best_response_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                    help="the others' controller, repeatable (default: paper_nash and "
                         "nash_discrete)")
     p.add_argument("--vehicle", type=positive_int, default=4, help="the learner (default 4)")
-    p.add_argument("--scenario", default="paper_random", help="scenario (default paper_random)")
+    p.add_argument("--scenario", default="paper_random", type=scenario_name,
+                   help="scenario (default paper_random)")
     p.add_argument("--steps", type=positive_int, default=None,
                    help="PPO timesteps per baseline (default: the BRConfig setting)")
-    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0,
+                   help="training seed (default 0)")
     p.add_argument("--seeds", type=seeds_arg, default=None,
                    help="evaluation seeds (default 10000:10100)")
     p.add_argument("--observation", choices=("plain", "baseline", "strategy"), default=None,
@@ -263,10 +369,36 @@ def add_best_response_arguments(p: argparse.ArgumentParser) -> argparse.Argument
     return p
 
 
+def validate_best_response(args: argparse.Namespace) -> None:
+    """The best-response options checked before any training (:class:`UsageError`):
+    known baselines, a learner that is a follower of the scenario, a writable
+    ``--out``."""
+    from baselines import available_baselines
+    from platoon_env.core.files import check_output_dir
+    from platoon_env.core.scenarios import make_config
+
+    known = list(available_baselines(closed_loop=True))
+    for b in args.baselines or []:
+        if b not in known:
+            raise UsageError(f"argument --baseline: unknown baseline {b!r}{closest(b, known)}")
+    n = make_config(args.scenario).n_followers
+    if args.vehicle > n:
+        raise UsageError(f"argument --vehicle: {args.vehicle} is not a follower of "
+                         f"{args.scenario!r} (1..{n})")
+    problem = check_output_dir(args.out, files=("best_response.json",))
+    if problem is not None:
+        raise UsageError(f"argument --out: {problem}")
+
+
 def run_best_response(args: argparse.Namespace,
                       prog: str = "platoon-env best-response") -> int:
     """Handler of :func:`add_best_response_arguments`: trains one best response per
     baseline and prints the learned gain next to the exact one."""
+    try:
+        validate_best_response(args)
+    except UsageError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE) from None
     from platoon_env.rl.br_training import BRConfig, format_br_result, train_best_response
     from platoon_env.zoo import as_factory
 
@@ -298,6 +430,8 @@ def run_best_response(args: argparse.Namespace,
     except ValueError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    (Path(args.out) / "best_response.json").write_text(json.dumps(
+    from platoon_env.core.files import atomic_write_text
+
+    atomic_write_text(Path(args.out) / "best_response.json", json.dumps(
         [{k: v for k, v in r.items() if k != "per_seed"} for r in results], indent=1))
     return 0

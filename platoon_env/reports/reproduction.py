@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from platoon_env.analysis import evaluation as ev
 from platoon_env.analysis.rollout import Rollout, rollout
 from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.files import check_output_dir
 from platoon_env.core.scenarios import paper_example, paper_random
 from platoon_env.reports import plots
 from platoon_env.zoo.specs import SHIPPED_POLICY, default_policies, evaluate
@@ -135,9 +136,44 @@ def reproduce(
     final = Path(out)
     if n_random < 0:
         raise ValueError(f"n_random must be >= 0, got {n_random}")
+    problem = check_report_folder(final)
+    if problem is not None:  # before a minute of work, not after it
+        raise OutputLocationError(problem)
     with staged_folder(final) as work:
         return _run(final, work, n_random=n_random, dt=dt, nashconv=nashconv,
                     include_rl=include_rl, quiet=quiet)
+
+
+#: What a report folder holds: files by glob pattern, and its one subfolder.
+REPORT_FILES = ("report.md", "numbers.json", "fig*.png", "comparison_*.md",
+                "comparison_*.csv", "comparison_*.json")
+REPORT_FOLDERS = ("rollouts",)
+
+
+class OutputLocationError(OSError):
+    """An output folder where the results cannot be written or moved into place; the
+    message names the path and what is in the way."""
+
+
+def check_report_folder(final: str | Path, files: Sequence[str] = REPORT_FILES,
+                        folders: Sequence[str] = REPORT_FOLDERS) -> str | None:
+    """Why the report cannot be published into ``final``, or ``None``: ``final`` is a
+    folder or can be made one (:func:`platoon_env.core.files.check_output_dir`), no
+    existing entry matching ``files`` is a folder, and none of ``folders`` is a file."""
+    final = Path(final)
+    fixed = tuple(f for f in files if not any(c in f for c in "*?["))
+    problem = check_output_dir(final, files=fixed)
+    if problem is not None or not final.is_dir():
+        return problem
+    for pattern in files:
+        for match in final.glob(pattern):
+            if match.is_dir():
+                return (f"{str(match)!r} is a folder; the output file {match.name!r} "
+                        "cannot replace it")
+    for name in folders:
+        if (final / name).exists() and not (final / name).is_dir():
+            return f"{str(final / name)!r} is a file; the output folder {name!r} needs its place"
+    return None
 
 
 @contextlib.contextmanager
@@ -147,19 +183,25 @@ def staged_folder(final: str | Path) -> Iterator[Path]:
     ends, the files move into ``final`` -- one rename when ``final`` is new or empty,
     else file by file with ``report.md`` last and Ctrl-C held until done (other files
     already in ``final`` stay). If the block raises (Ctrl-C included), the staging
-    folder is removed and ``final`` is left as it was.
+    folder is removed and ``final`` is left as it was. If the files cannot move into
+    ``final`` (a folder where a file goes, ...), nothing is moved,
+    :class:`OutputLocationError` says what is in the way, and the complete results stay
+    in the staging folder it names.
     """
     final = Path(final)
     if final.exists() and not final.is_dir():
         raise NotADirectoryError(f"{str(final)!r} exists and is not a folder")
+    problem = check_output_dir(final)
+    if problem is not None:
+        raise OutputLocationError(problem)
     final.parent.mkdir(parents=True, exist_ok=True)
     work = _staging_dir(final)
     try:
         yield work
-        _publish(work, final)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
         raise
+    _publish(work, final)
 
 
 def _staging_dir(final: Path) -> Path:
@@ -189,7 +231,24 @@ def _sigint_deferred() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+def _conflict(work: Path, final: Path) -> str | None:
+    """What in ``final`` stands where a staged entry must go, or ``None``."""
+    if not final.is_dir():
+        return None
+    for src in work.rglob("*"):
+        dst = final / src.relative_to(work)
+        if src.is_file() and dst.is_dir():
+            return f"{str(dst)!r} is a folder; the output file {dst.name!r} cannot replace it"
+        if src.is_dir() and dst.exists() and not dst.is_dir():
+            return f"{str(dst)!r} is a file; the output folder {dst.name!r} needs its place"
+    return None
+
+
 def _publish(work: Path, final: Path) -> None:
+    problem = _conflict(work, final)
+    if problem is not None:
+        raise OutputLocationError(f"{problem}; nothing was moved into {final}, the complete "
+                                  f"results are in {work}")
     with _sigint_deferred():
         if final.is_dir() and not any(final.iterdir()):
             final.rmdir()

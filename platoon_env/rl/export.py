@@ -27,7 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from platoon_env.rl.numpy_actor import MLPActor, export_path, file_sha256, write_export
+from platoon_env.rl.numpy_actor import (
+    MLPActor,
+    ModelFileError,
+    export_path,
+    file_sha256,
+    verify_model_file,
+    write_export,
+)
 
 __all__ = [
     "ExportResult",
@@ -36,6 +43,7 @@ __all__ = [
     "check_actor",
     "export_model",
     "run_export",
+    "validate_export",
 ]
 
 
@@ -168,7 +176,12 @@ def export_model(
     src = Path(path)
     if src.suffix != ".zip":
         src = src.with_name(src.name + ".zip")
-    policy = load_policy(src)
+    verify_model_file(src)  # names a truncated or foreign file before SB3 reads it
+    try:
+        policy = load_policy(src)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{src}: not a loadable SB3 bundle ({type(exc).__name__}: "
+                             f"{exc})") from None
     model = policy.model
     actor = actor_from_model(model)
     norm = policy.meta.get("obs_norm")
@@ -192,23 +205,80 @@ def export_model(
     return ExportResult(dest, src, arch, n_check, diff)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _tolerance(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
 def add_export_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The ``platoon-env export`` options (imports no torch)."""
     p.add_argument("model", nargs="+", help="saved agents (<stem>.zip with <stem>.json "
                    "beside it), e.g. platoon_env/assets/ppo_paper_random.zip")
     p.add_argument("--out", default=None,
                    help="output file (one model only; default: <stem>.npz beside the zip)")
-    p.add_argument("--check", type=int, default=10_000, metavar="N",
+    p.add_argument("--check", type=_positive_int, default=10_000, metavar="N",
                    help="observations on which the numpy actor is checked against SB3's "
                         "predict before writing (default: 10000)")
-    p.add_argument("--tolerance", type=float, default=1e-6,
+    p.add_argument("--tolerance", type=_tolerance, default=1e-6,
                    help="largest accepted |numpy - SB3| action difference (default: 1e-6)")
     return p
 
 
-def run_export(args: argparse.Namespace) -> int:
+def validate_export(args: argparse.Namespace) -> None:
+    """The export's checks before torch is imported: ``--out`` with one model only and
+    writable, every model file present and readable.
+
+    Raises:
+        ValueError: a bad argument (the message starts with its name).
+        FileNotFoundError, ModelFileError: a model file missing or damaged (named).
+    """
+    from platoon_env.core.files import check_output_file
+
     if args.out is not None and len(args.model) > 1:
-        raise SystemExit("--out takes one model")
+        raise ValueError("argument --out: takes one model, got "
+                         f"{len(args.model)}")
+    for m in args.model:
+        dest = export_path(m if str(m).endswith(".zip") else f"{m}.zip") \
+            if args.out is None else Path(args.out)
+        problem = check_output_file(dest)
+        if problem is not None:
+            raise ValueError(f"argument {'--out' if args.out else 'model'}: {problem}")
+    for m in args.model:
+        if str(m).endswith(".npz"):
+            raise ValueError(f"argument model: {m!r} is already an export; pass the "
+                             "<stem>.zip it was exported from")
+        verify_model_file(m)
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Handler of :func:`add_export_arguments`; returns the exit status (2: a bad
+    argument, 1: a model file missing or damaged, each one line naming it)."""
+    import sys
+
+    try:
+        validate_export(args)
+    except ValueError as exc:
+        code = 1 if isinstance(exc, ModelFileError) else 2
+        print(f"platoon-env export: error: {exc}", file=sys.stderr)
+        return code
+    except FileNotFoundError as exc:
+        print(f"platoon-env export: error: {exc}", file=sys.stderr)
+        return 1
     for m in args.model:
         r = export_model(m, out=args.out, n_check=args.check, tolerance=args.tolerance)
         print(f"wrote {r.path}: actor {r.architecture}; max |a_numpy - a_sb3| = "

@@ -16,7 +16,9 @@ This module reads that file with numpy alone:
   so both give the same actions (:func:`platoon_env.rl.export.export_model` refuses to
   write an export whose actions differ from SB3's by more than its ``tolerance``);
 * :func:`usable_export`: the ``.npz`` for a model path when it exists and was exported
-  from that very zip (a retrained zip with an old ``.npz`` is *stale* and is not used).
+  from that very zip (a retrained zip with an old ``.npz`` is *stale* and is not used);
+* :func:`verify_model_file`: a model path's files checked for form before they are used
+  (a truncated or foreign ``.zip``/``.npz`` raises :class:`ModelFileError` naming it).
 
 :func:`platoon_env.zoo.specs.make_policy` resolves ``"ppo_shipped"`` and model paths to
 the numpy agent when a usable export exists, so ``platoon-env reproduce`` and
@@ -36,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -45,12 +48,14 @@ from numpy.typing import NDArray
 
 from platoon_env.core import sim
 from platoon_env.core.config import PlatoonConfig
-from platoon_env.rl.sb3_policy import ObsNormalizer, SB3Policy, shipped_model_path
+from platoon_env.core.files import atomic_path
+from platoon_env.rl.sb3_policy import ObsNormalizer, SB3Policy, shipped_model_path, sidecar_path
 
 __all__ = [
     "ACTIVATIONS",
     "EXPORT_FORMAT",
     "MLPActor",
+    "ModelFileError",
     "NumpyPolicy",
     "StaleExportError",
     "export_path",
@@ -59,6 +64,7 @@ __all__ = [
     "load_agent",
     "read_export",
     "usable_export",
+    "verify_model_file",
     "write_export",
 ]
 
@@ -110,6 +116,11 @@ ACTIVATIONS = {
 
 class StaleExportError(ValueError):
     """The ``.npz`` was exported from another version of the model zip beside it."""
+
+
+class ModelFileError(ValueError):
+    """A model file (``.zip`` bundle, its JSON, or a ``.npz`` export) that cannot be
+    read: truncated, damaged or of another kind. The message names the file."""
 
 
 class MLPActor:
@@ -270,24 +281,89 @@ def write_export(
         "info_json": np.array(json.dumps(dict(info or {}), sort_keys=True)),
         "source_sha256": np.array(str(source_sha256)),
     })
-    with open(p, "wb") as f:  # np.savez_compressed(path) would append ".npz" to odd names
+    with atomic_path(p) as tmp, open(tmp, "wb") as f:
+        # np.savez_compressed(path) would append ".npz" to odd names
         np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
     return p
 
 
+def _not_an_export(path: Path, exc: BaseException) -> ModelFileError:
+    return ModelFileError(f"{path}: not a readable numpy model export ({type(exc).__name__}: "
+                          f"{exc}; truncated, or not written by platoon-env export)")
+
+
 def read_export(path: str | os.PathLike[str]) -> tuple[MLPActor, dict[str, Any], dict[str, Any]]:
     """``(actor, meta, header)`` of an export; ``header`` has ``format_version``,
-    ``source_sha256`` and the exporter's ``info``."""
-    with np.load(Path(path), allow_pickle=False) as d:
-        version = int(d["format_version"])
-        if version > EXPORT_FORMAT:
-            raise ValueError(f"{path}: export format {version} is newer than this "
-                             f"platoon_env reads ({EXPORT_FORMAT}); upgrade platoon-env")
-        actor = MLPActor.from_arrays(d)
-        meta = json.loads(str(d["meta_json"]))
-        header = {"format_version": version, "source_sha256": str(d["source_sha256"]),
-                  "info": json.loads(str(d["info_json"]))}
+    ``source_sha256`` and the exporter's ``info``.
+
+    Raises:
+        ModelFileError: the file is not a readable export (the message names it).
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as d:
+            version = int(d["format_version"])
+            if version > EXPORT_FORMAT:
+                raise ValueError(f"{path}: export format {version} is newer than this "
+                                 f"platoon_env reads ({EXPORT_FORMAT}); upgrade platoon-env")
+            actor = MLPActor.from_arrays(d)
+            meta = json.loads(str(d["meta_json"]))
+            header = {"format_version": version, "source_sha256": str(d["source_sha256"]),
+                      "info": json.loads(str(d["info_json"]))}
+    except ValueError as exc:
+        if str(exc).startswith(f"{path}: export format"):
+            raise
+        raise _not_an_export(p, exc) from None
+    except (OSError, EOFError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+        raise _not_an_export(p, exc) from None
     return actor, meta, header
+
+
+def verify_model_file(path: str | os.PathLike[str]) -> None:
+    """Check a model path's files for form before they are used: a ``.npz`` export
+    reads back (:func:`read_export`); a bundle ``<stem>.zip`` is a zip archive with SB3's
+    ``data`` entry and a ``<stem>.json`` object beside it, and its ``<stem>.npz``, if
+    there is one, reads back too (a ``<stem>.npz`` without its zip is checked alone).
+
+    Raises:
+        FileNotFoundError: the model file does not exist.
+        ModelFileError: a file is truncated, damaged or of another kind (named).
+    """
+    p = Path(path)
+    if p.suffix == ".npz":
+        if not p.is_file():
+            raise FileNotFoundError(f"model file not found: {p}")
+        read_export(p)
+        return
+    zp = p if p.suffix == ".zip" else p.with_name(p.name + ".zip")
+    if not zp.is_file():
+        if export_path(zp).is_file():  # an export without its zip runs on its own
+            read_export(export_path(zp))
+            return
+        raise FileNotFoundError(f"model file not found: {zp}")
+    try:
+        with zipfile.ZipFile(zp) as z:
+            if "data" not in z.namelist():
+                raise ModelFileError(f"{zp}: not an SB3 model archive (no 'data' entry: "
+                                     "truncated, or another kind of zip)")
+            bad = z.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise ModelFileError(f"{zp}: not a readable SB3 model zip ({exc}; truncated or not "
+                             "a model)") from None
+    if bad is not None:
+        raise ModelFileError(f"{zp}: damaged zip archive (entry {bad!r} fails its CRC)")
+    side = sidecar_path(zp)
+    if side.is_file():
+        try:
+            meta = json.loads(side.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise ModelFileError(f"{side}: not a bundle's JSON ({exc}; truncated?)") from None
+        if not isinstance(meta, dict):
+            raise ModelFileError(f"{side}: not a bundle's JSON (a JSON "
+                                 f"{type(meta).__name__}, not an object)")
+    npz = export_path(zp)
+    if npz.is_file():
+        read_export(npz)
 
 
 def export_status(model_path: str | os.PathLike[str]) -> str:
@@ -299,8 +375,11 @@ def export_status(model_path: str | os.PathLike[str]) -> str:
     zp = _zip_of(npz)
     if not zp.is_file():
         return "fresh"
-    with np.load(npz, allow_pickle=False) as d:
-        recorded = str(d["source_sha256"])
+    try:
+        with np.load(npz, allow_pickle=False) as d:
+            recorded = str(d["source_sha256"])
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise _not_an_export(npz, exc) from None
     return "fresh" if recorded == file_sha256(zp) else "stale"
 
 

@@ -29,21 +29,34 @@ evaluation), ``vecnormalize.pkl`` (for resuming), ``train_config.json`` (the run
 config: training settings, the scenario's config, the command line, versions),
 ``result.json`` (time, throughput, final evaluation), ``evaluations.csv``,
 ``checkpoints/step_<n>.{zip,json,vecnormalize.pkl}`` (every ``checkpoint_freq``
-timesteps and when training is interrupted; :func:`latest_checkpoint` finds the newest,
-which ``resume=<run dir>`` continues from) and ``tb/`` (TensorBoard).
+timesteps and when training is interrupted by Ctrl-C or SIGTERM; :func:`latest_checkpoint`
+finds the newest, which ``resume=<run dir>`` continues from) and ``tb/`` (TensorBoard).
+
+Every bundle is written atomically (staged beside its place, then renamed) with a
+manifest ``<stem>.manifest.json`` written last: the SHA-256 and size of its zip, JSON
+and VecNormalize statistics. Resuming verifies it (:func:`checkpoint_problem`) and, from a
+run directory, falls back to the newest checkpoint that verifies, saying which it skipped
+and why.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import functools
 import json
 import os
+import pickle
 import platform
+import shutil
+import signal
 import sys
+import tempfile
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+import zipfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,10 +68,17 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from platoon_env.analysis.rollout import BatchRollout, rollout_batch
 from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.files import atomic_path, atomic_write_text, verify_manifest, write_manifest
 from platoon_env.core.scenarios import make_config
 from platoon_env.rl.agent_spec import AgentSpec
 from platoon_env.rl.laws import LAWS
-from platoon_env.rl.sb3_policy import ObsNormalizer, SB3Policy, algo_class, read_bundle_meta
+from platoon_env.rl.sb3_policy import (
+    ObsNormalizer,
+    SB3Policy,
+    algo_class,
+    read_bundle_meta,
+    sidecar_path,
+)
 from platoon_env.rl.shaping import VecLQShaping
 from platoon_env.rl.vec_env import VecAgent, sb3_vec_env
 
@@ -413,7 +433,7 @@ class SeedEvalCallback(BaseCallback):
             w.writerow(rec)
         if rec["J_mean"] < self.best:
             self.best = rec["J_mean"]
-            policy.save(self.out / "best.zip", extra={**self.extra, "evaluation": rec})
+            save_bundle(policy, self.out / "best.zip", {**self.extra, "evaluation": rec})
         self.history.append(rec)
         self.seconds += time.perf_counter() - t0
         return rec
@@ -468,16 +488,111 @@ class ThroughputCallback(BaseCallback):
         self.steps = self.num_timesteps - self.start_steps
 
 
+class CheckpointError(ValueError):
+    """A checkpoint (or the bundle or statistics a resume reads) is missing, damaged or
+    of the wrong kind; the message names the file and what is wrong with it."""
+
+
+class TrainingTerminated(KeyboardInterrupt):
+    """Training stopped by a signal other than SIGINT (SIGTERM: a scheduler's stop),
+    after the same checkpoint as Ctrl-C; ``signum`` is the signal's number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def manifest_path(bundle: str | os.PathLike[str]) -> Path:
+    """``<stem>.manifest.json`` beside the bundle ``<stem>.zip``."""
+    p = Path(bundle)
+    return p.with_name(p.stem + ".manifest.json")
+
+
+def vecnormalize_path(bundle: str | os.PathLike[str]) -> Path:
+    """The VecNormalize statistics of a bundle: ``<stem>.vecnormalize.pkl``, or for a
+    run's ``model.zip`` written before that name, the run's ``vecnormalize.pkl``."""
+    p = Path(bundle)
+    pkl = p.with_suffix(".vecnormalize.pkl")
+    if not pkl.exists() and p.name == "model.zip" and (p.parent / "vecnormalize.pkl").exists():
+        return p.parent / "vecnormalize.pkl"
+    return pkl
+
+
+def save_bundle(policy: SB3Policy, path: Path, extra: Mapping[str, Any],
+                venv: VecNormalize | None = None) -> Path:
+    """Write the bundle ``path`` (``<stem>.zip`` + ``.json``, and with ``venv`` its
+    ``<stem>.vecnormalize.pkl``) atomically, then its manifest (:func:`manifest_path`).
+
+    The files are written into a staging folder beside ``path`` and renamed into place
+    one by one, the manifest last: an interrupted save leaves either the previous files
+    or files that their manifest does not vouch for, never a bundle that verifies but is
+    incomplete."""
+    path = path.with_suffix(".zip") if path.suffix != ".zip" else path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{path.stem}.partial-", dir=path.parent))
+    try:
+        staged = policy.save(staging / path.name, extra=extra)
+        files = {"model": staged, "meta": sidecar_path(staged)}
+        if venv is not None:
+            pkl = staging / (path.stem + ".vecnormalize.pkl")
+            venv.save(str(pkl))
+            files["vecnormalize"] = pkl
+        man = staging / manifest_path(path).name
+        write_manifest(man, files, timesteps=extra.get("timesteps"))
+        for f in files.values():
+            os.replace(f, path.parent / f.name)
+        os.replace(man, manifest_path(path))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return path
+
+
 def save_run_state(model: Any, tc: TrainConfig, stem: Path, extra: Mapping[str, Any]) -> Path:
     """Bundle ``<stem>.zip`` + ``.json`` and the VecNormalize statistics
-    ``<stem>.vecnormalize.pkl``."""
+    ``<stem>.vecnormalize.pkl``, atomically, with their manifest (:func:`save_bundle`)."""
     venv = model.get_vec_normalize_env()
     policy = policy_from_model(model, venv, tc)
-    path = policy.save(stem.with_suffix(".zip") if stem.suffix != ".zip" else stem,
-                       extra={**extra, "timesteps": int(model.num_timesteps)})
-    if venv is not None:
-        venv.save(str(path.with_suffix(".vecnormalize.pkl")))
-    return path
+    return save_bundle(policy, stem, {**extra, "timesteps": int(model.num_timesteps)}, venv)
+
+
+def checkpoint_problem(bundle: str | os.PathLike[str]) -> str | None:
+    """What is wrong with a resumable bundle (its zip, JSON and VecNormalize
+    statistics), naming the file; ``None`` when it can be resumed from.
+
+    A bundle with a manifest is checked against it (sizes and SHA-256); one without (an
+    older run, or a save cut off before its manifest) is checked for form: a zip archive
+    that reads back, a JSON object, a pickle that loads."""
+    p = Path(bundle)
+    pkl = vecnormalize_path(p)
+    for f in (p, sidecar_path(p), pkl):
+        if not f.is_file():
+            return f"{f}: missing"
+    man = manifest_path(p)
+    if man.exists():
+        return verify_manifest(man)
+    try:
+        with zipfile.ZipFile(p) as z:
+            bad = z.testzip()
+            if bad is not None or "data" not in z.namelist():
+                return (f"{p}: not an SB3 model archive (no 'data' entry: truncated, or "
+                        "another kind of zip)")
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        return f"{p}: not a readable zip archive ({exc}; truncated or not a model)"
+    try:
+        meta = json.loads(sidecar_path(p).read_text(encoding="utf-8"))
+        if not isinstance(meta, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return f"{sidecar_path(p)}: not a bundle's JSON ({exc})"
+    try:
+        with open(pkl, "rb") as fh:
+            stats = pickle.load(fh)  # noqa: S301 - the run's own statistics
+        if not hasattr(stats, "obs_rms"):
+            return f"{pkl}: not VecNormalize statistics (a {type(stats).__name__})"
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
+        return (f"{pkl}: not readable VecNormalize statistics ({type(exc).__name__}: "
+                f"{exc}; truncated or not a .vecnormalize.pkl)")
+    return None
 
 
 def versions() -> dict[str, str]:
@@ -501,11 +616,15 @@ def versions() -> dict[str, str]:
 
 
 def checkpoint_timesteps(path: Path) -> int:
-    """Timesteps of a saved bundle (its JSON's ``timesteps``; else from the
-    ``step_<n>`` name; -1 if neither)."""
+    """Timesteps of a saved bundle (its JSON's ``timesteps``; else its manifest's, else
+    from the ``step_<n>`` name; -1 if none), so that a damaged JSON keeps its place."""
     try:
         return int(read_bundle_meta(path).get("timesteps", -1))
     except (FileNotFoundError, ValueError, TypeError):
+        pass
+    try:
+        return int(json.loads(manifest_path(path).read_text())["timesteps"])
+    except (OSError, ValueError, TypeError, KeyError):
         pass
     stem = path.stem
     if stem.startswith("step_") and stem[5:].isdigit():
@@ -513,36 +632,84 @@ def checkpoint_timesteps(path: Path) -> int:
     return -1
 
 
-def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
-    """The newest resumable state of a run directory: the bundle with the most
-    timesteps among ``checkpoints/step_<n>.zip`` (each with its
-    ``.vecnormalize.pkl``) and the final ``model.zip`` (with ``vecnormalize.pkl``);
-    ``None`` if there is none."""
+def resumable_states(run_dir: str | os.PathLike[str]) -> list[Path]:
+    """The resumable states of a run directory, newest first: ``checkpoints/step_<n>.zip``
+    (each with its ``.vecnormalize.pkl``) and the final ``model.zip`` (with its
+    statistics), by timesteps; the final model first in a tie with its last checkpoint."""
     d = Path(run_dir)
-    cands = []  # the final model first: it wins a tie with its last checkpoint
-    if (d / "model.zip").exists() and (d / "vecnormalize.pkl").exists():
+    cands = []
+    if (d / "model.zip").exists() and vecnormalize_path(d / "model.zip").exists():
         cands.append(d / "model.zip")
     cands += [p for p in sorted((d / "checkpoints").glob("step_*.zip"))
               if p.with_suffix(".vecnormalize.pkl").exists()]
-    if not cands:
-        return None
-    return max(cands, key=checkpoint_timesteps)
+    return sorted(cands, key=checkpoint_timesteps, reverse=True)  # stable: ties keep order
 
 
-def resume_point(resume: str | os.PathLike[str]) -> Path:
-    """The bundle a ``resume`` argument names: a checkpoint ``.zip``, or a run directory
-    (its :func:`latest_checkpoint`)."""
+def latest_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
+    """The newest resumable state of a run directory (:func:`resumable_states`), whether
+    or not it verifies; ``None`` if there is none."""
+    states = resumable_states(run_dir)
+    return states[0] if states else None
+
+
+def resume_point(resume: str | os.PathLike[str],
+                 warn: Callable[[str], None] | None = None) -> Path:
+    """The bundle a ``resume`` argument names, verified (:func:`checkpoint_problem`): a
+    checkpoint ``.zip``, or a run directory's newest state that verifies; each newer one
+    that does not is reported to ``warn`` (default: a line on stderr) with what is wrong.
+
+    Raises:
+        FileNotFoundError: nothing to resume at ``resume``.
+        CheckpointError: the named bundle, or every state of the run, is damaged.
+    """
+    if warn is None:
+        def warn(msg: str) -> None:
+            print(msg, file=sys.stderr, flush=True)
     p = Path(resume)
     if p.is_dir():
-        latest = latest_checkpoint(p)
-        if latest is None:
+        states = resumable_states(p)
+        if not states:
             raise FileNotFoundError(
                 f"nothing to resume in {p}: no checkpoints/step_<n>.zip with its "
-                ".vecnormalize.pkl and no model.zip with vecnormalize.pkl")
-        return latest
+                ".vecnormalize.pkl and no model.zip with its vecnormalize.pkl")
+        problems: list[str] = []
+        for state in states:
+            problem = checkpoint_problem(state)
+            if problem is None:
+                if problems:
+                    warn(f"resuming from {state} ({checkpoint_timesteps(state)} timesteps), "
+                         f"the newest checkpoint that verifies")
+                return state
+            problems.append(problem)
+            warn(f"skipping damaged checkpoint {state}: {problem}")
+        raise CheckpointError(f"nothing to resume in {p}: every checkpoint is damaged "
+                              f"(newest: {problems[0]})")
     if not p.exists():
         raise FileNotFoundError(f"no checkpoint at {p}")
+    problem = checkpoint_problem(p)
+    if problem is not None:
+        raise CheckpointError(f"cannot resume from {p}: {problem}")
     return p
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`TrainingTerminated` (a
+    ``KeyboardInterrupt``) as Ctrl-C raises ``KeyboardInterrupt``, so a scheduler's
+    stop saves the same checkpoint; the previous handler is restored after. Outside the
+    main thread (where Python cannot set handlers) the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise TrainingTerminated(signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 # ---------------------------------------------------------------------- train
@@ -589,8 +756,9 @@ def train(
             directory (its newest checkpoint or final model, :func:`latest_checkpoint`);
             training continues to ``tc.total_timesteps``.
 
-    An interrupt (Ctrl-C) inside ``model.learn`` saves ``checkpoints/step_<n>`` before
-    the ``KeyboardInterrupt`` propagates, so ``resume=out_dir`` loses nothing.
+    An interrupt (Ctrl-C, or SIGTERM as :class:`TrainingTerminated`) inside
+    ``model.learn`` saves ``checkpoints/step_<n>`` before it propagates, so
+    ``resume=out_dir`` loses nothing.
         progress_bar: SB3's progress bar (tqdm + rich).
         command: the command line to record (default: ``sys.argv``).
         extra_callbacks: more SB3 callbacks for ``model.learn``.
@@ -613,18 +781,24 @@ def train(
     tb = str(out / "tb")
     if resume is not None:
         rpath = resume_point(resume)
-        pkl = rpath.with_suffix(".vecnormalize.pkl")
-        if not pkl.exists() and rpath.name == "model.zip":
-            pkl = rpath.parent / "vecnormalize.pkl"
+        pkl = vecnormalize_path(rpath)
         if not pkl.exists():
             raise FileNotFoundError(f"no VecNormalize statistics next to {rpath} "
                                     f"(expected {pkl})")
-        venv = VecNormalize.load(str(pkl), venv.venv)
+        try:
+            venv = VecNormalize.load(str(pkl), venv.venv)
+        except Exception as exc:  # noqa: BLE001 - name the file whatever the failure
+            raise CheckpointError(f"{pkl}: not readable VecNormalize statistics "
+                                  f"({type(exc).__name__}: {exc})") from None
         venv.training = True
-        model = algo_class(tc.algo).load(
-            rpath, env=venv, device="cpu", tensorboard_log=tb,
-            custom_objects={"learning_rate": lr_schedule(tc)},
-        )
+        try:
+            model = algo_class(tc.algo).load(
+                rpath, env=venv, device="cpu", tensorboard_log=tb,
+                custom_objects={"learning_rate": lr_schedule(tc)},
+            )
+        except Exception as exc:  # noqa: BLE001 - name the file whatever the failure
+            raise CheckpointError(f"{rpath}: cannot be loaded as a {tc.algo.upper()} model "
+                                  f"({type(exc).__name__}: {exc})") from None
         done = int(model.num_timesteps)
         # reproducible continuation (not bit-identical to an uninterrupted run: the
         # envs restart their episodes from fresh generators)
@@ -636,7 +810,7 @@ def train(
     else:
         model = make_algorithm(tc, venv, tb)
         done = 0
-    (out / "train_config.json").write_text(json.dumps(meta, indent=1))
+    atomic_write_text(out / "train_config.json", json.dumps(meta, indent=1))
     remaining = tc.total_timesteps - done
     evaluator = SeedEvalCallback(tc, out, meta)
     thr = ThroughputCallback()
@@ -649,17 +823,27 @@ def train(
               f"{remaining} timesteps -> {out}", flush=True)
     if remaining > 0:
         try:
-            model.learn(remaining, callback=callbacks, progress_bar=progress_bar,
-                        reset_num_timesteps=resume is None, tb_log_name="run")
+            with sigterm_as_interrupt():
+                model.learn(remaining, callback=callbacks, progress_bar=progress_bar,
+                            reset_num_timesteps=resume is None, tb_log_name="run")
         except KeyboardInterrupt:
             # keep what was learnt: a checkpoint that resume=<out_dir> continues from
             save_run_state(model, tc, out / "checkpoints" / f"step_{model.num_timesteps}",
                            meta)
             raise
+    else:
+        # nothing left to learn: the final evaluation still needs a bound callback and a
+        # logger, which model.learn would have set up
+        if verbose:
+            print(f"nothing left to train: the run holds {done} timesteps >= "
+                  f"total_timesteps {tc.total_timesteps}; evaluating it", flush=True)
+        quiet_logger(model)
+        callbacks.init_callback(model)
     final = evaluator.run_eval()
     model_path = save_run_state(model, tc, out / "model", meta)
     # the run-level VecNormalize statistics, for --resume <out_dir>
-    venv.save(str(out / "vecnormalize.pkl"))
+    with atomic_path(out / "vecnormalize.pkl") as tmp:
+        venv.save(str(tmp))
     learn_s = thr.seconds
     steps = thr.steps
     inside_eval = evaluator.inside_seconds
@@ -676,7 +860,7 @@ def train(
         final_eval=final,
         evaluations=evaluator.history,
     )
-    (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
+    atomic_write_text(out / "result.json", json.dumps(result.to_dict(), indent=1))
     if verbose:
         print(f"done: {steps} timesteps in {learn_s:.1f} s inside learn() "
               f"({thr.cpu_seconds:.1f} s CPU) "

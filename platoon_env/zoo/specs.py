@@ -68,6 +68,8 @@ def make_policy(spec: Any, config: PlatoonConfig) -> Any:
     Raises:
         ValueError: an unknown baseline name (the message lists the known ones).
         FileNotFoundError: a model path that does not exist.
+        platoon_env.rl.numpy_actor.ModelFileError: a model file that is truncated,
+            damaged or of another kind (the message names it).
         TypeError: ``spec`` is none of the above.
     """
     if isinstance(spec, str):
@@ -90,11 +92,13 @@ def _load_model(spec: str, config: PlatoonConfig) -> Any:
         export_command,
         export_status,
         load_agent,
+        verify_model_file,
     )
     from platoon_env.rl.sb3_policy import shipped_model_path
 
     path = shipped_model_path() if spec == SHIPPED_POLICY else Path(spec)
     name = spec if spec == SHIPPED_POLICY else None
+    verify_model_file(path)
     status = export_status(path)
     if status == "fresh":
         return load_agent(path, config=config, name=name)
