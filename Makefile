@@ -69,7 +69,7 @@ install: $(VENV)/.full
 reproduce: $(VENV)/.core
 	$(VENV)/bin/platoon-env reproduce --out out
 
-test: test-full test-floors test-ray
+test: test-full test-floors test-ray test-jaxmarl
 
 # the frameworks that need ray's pinned gymnasium run in test-ray, not here
 RAY_TESTS := tests/frameworks/test_rllib.py tests/frameworks/test_ray_eval.py \
@@ -119,3 +119,23 @@ test-ray: $(RAY_VENV)/.installed
 	RAY_USAGE_STATS_ENABLED=0 $(RAY_PY) -m pytest -p no:cacheprovider $(RAY_TESTS)
 
 .PHONY: test-ray
+
+# test-jaxmarl: the JAX env under JaxMARL's own wrappers, in a virtual environment of its
+# own because jaxmarl pins its own gymnasium (docs/jax.md).
+JAXMARL_VENV ?= .venv-jaxmarl
+JAXMARL_PY := $(JAXMARL_VENV)/bin/python
+JAXMARL_TESTS := tests/jax/test_env.py::test_under_jaxmarls_own_log_wrapper
+
+$(JAXMARL_VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(JAXMARL_VENV)
+	echo '*' > $(JAXMARL_VENV)/.gitignore
+	$(JAXMARL_PY) -m pip install -q --upgrade pip
+	$(JAXMARL_PY) -m pip install -q -e '.[jax,dev]' 'jaxmarl==0.2.0'
+	touch $@
+
+test-jaxmarl: $(JAXMARL_VENV)/.installed
+	@# pointless without jaxmarl: fail here rather than skip its test
+	$(JAXMARL_PY) -c "import jaxmarl.wrappers.baselines"
+	$(JAXMARL_PY) -m pytest -p no:cacheprovider $(JAXMARL_TESTS)
+
+.PHONY: test-jaxmarl
