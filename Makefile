@@ -3,6 +3,7 @@
 #                       the core and the plot extra only: no torch (the shipped agent runs
 #                       in numpy, platoon_env.rl.numpy_actor)
 #   make test        -- the test suite in .venv (adds torch and the rl, dev and torchrl extras), then
+#                       the docs site built with --strict (the docs extra), then
 #                       the core tests in .venv/floors, an environment with exactly the
 #                       declared floors (.ci/floors.py), then the RLlib/Ray, distributed
 #                       evaluation and Tianshou tests in .venv-ray (ray pins its own
@@ -54,7 +55,7 @@ TORCH_INSTALL = -m pip install -q $(if $(TORCH_INDEX_URL),--index-url $(TORCH_IN
 # + torch + the rl and dev extras
 $(VENV)/.full: $(VENV)/.core
 	$(PY) $(TORCH_INSTALL)
-	$(PY) -m pip install -q -e '.[rl,dev,torchrl,jax]' 'torch==$(TORCH_VERSION)'
+	$(PY) -m pip install -q -e '.[rl,dev,torchrl,jax,docs,release]' 'torch==$(TORCH_VERSION)'
 	touch $@
 
 $(FLOORS_VENV)/.installed: pyproject.toml .ci/floors.py
@@ -69,7 +70,7 @@ install: $(VENV)/.full
 reproduce: $(VENV)/.core
 	$(VENV)/bin/platoon-env reproduce --out out
 
-test: test-full test-floors test-ray test-jaxmarl
+test: test-full test-docs test-floors test-ray test-jaxmarl
 
 # the frameworks that need ray's pinned gymnasium run in test-ray, not here
 RAY_TESTS := tests/frameworks/test_rllib.py tests/frameworks/test_ray_eval.py \
@@ -98,6 +99,17 @@ lint: $(VENV)/.full
 	$(VENV)/bin/mypy
 
 .PHONY: install reproduce test test-full test-quick test-floors floors-run lint
+
+# the docs site (mkdocs.yml, from docs/ and the docstrings) into site/
+docs: $(VENV)/.full
+	$(VENV)/bin/mkdocs build --strict -d site
+
+# CI's docs check: --strict fails on a broken link, anchor or docstring reference
+test-docs: $(VENV)/.full
+	@d=$$(mktemp -d) && trap 'rm -rf "$$d"' EXIT && \
+		NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict -d "$$d"
+
+.PHONY: docs test-docs
 
 # test-ray: the RLlib/Ray, distributed-evaluation and Tianshou tests, in a virtual
 # environment of their own because ray[rllib] pins its own gymnasium (docs/frameworks.md).

@@ -186,8 +186,9 @@ def validate(args: argparse.Namespace) -> None:
 
     Raises:
         UsageError: a bad argument (exit status 2).
-        FileNotFoundError, ValueError subclasses naming a damaged file
-        (``ModelFileError``, ``CheckpointError``): exit status 1.
+        FileNotFoundError: a missing input file (exit status 1).
+        ValueError: a damaged file, named by a subclass (``ModelFileError``,
+            ``CheckpointError``): exit status 1.
     """
     cmd = args.command
     if cmd == "reproduce":
