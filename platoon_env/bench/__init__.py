@@ -124,6 +124,12 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     add_rl_arguments(suites.add_parser(
         "rl", help="the RL targets: PPO training time, PI vs the exact Nash, NashConv "
         "(needs the rl extra)", description="The RL targets (platoon_env.bench.learning)."))
+    from platoon_env.bench import jax_speed  # imports no jax: the suite's child does
+
+    jax_speed.add_jax_speed_arguments(suites.add_parser(
+        "jax", help="the jitted JAX rollout vs the numpy VectorEnv at B = 1..65536 (needs "
+        "the jax extra)", description=jax_speed.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter))
     return p
 
 
@@ -131,6 +137,10 @@ def run_bench(args: argparse.Namespace) -> int:
     """Handler of :func:`add_bench_arguments`: runs the suite ``args.suite`` (default the
     speed benchmark) and returns its exit status."""
     suite = getattr(args, "suite", None)
+    if suite == "jax":
+        from platoon_env.bench.jax_speed import run_jax_speed
+
+        return run_jax_speed(args)
     if suite == "nashconv":
         return run_nashconv(args)
     if suite == "rl":

@@ -286,3 +286,45 @@ def test_scripts_are_thin_wrappers() -> None:
         text = (root / "scripts" / script).read_text()
         assert len(text.splitlines()) < 20, script
         assert "import platoon_env" in text or "from platoon_env" in text
+
+
+# ---------------------------------------------------------------- bench jax
+JAX_KEYS = {"numpy_platoon_steps_per_s", "jax_platoon_steps_per_s", "ratio", "numpy_episode_s",
+            "jax_episode_s", "jax_first_call_s", "jax_compile_s", "numpy_end_to_end_s",
+            "jax_end_to_end_s", "end_to_end_ratio"}
+
+
+def test_jax_suite_tiny(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    pytest.importorskip("jax")
+    from platoon_env.cli import main as cli
+
+    a = cli.build_parser().parse_args(["bench", "jax", "--quick"])
+    assert (a.suite, a.quick, a.batches) == ("jax", True, None)
+    path = tmp_path / "jax.json"
+    argv = ["jax", "--batches", "2", "--steps", "2", "--budget", "0.001", "--repeats", "1",
+            "--json", str(path)]
+    assert bench.bench_main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("platoon_env benchmark -- ") and "XLA_FLAGS=" in out
+    (rate,) = [ln for ln in out.splitlines() if ln.startswith("| 2 |")]
+    assert len(rate.strip("|").split("|")) == 8
+    (target,) = [ln for ln in out.splitlines()
+                 if ln.startswith("| JAX rollout / PlatoonVectorEnv, B=2 |")]
+    cells = [c.strip() for c in target.strip().strip("|").split("|")]
+    assert cells[2] == ">= 3x" and cells[3] in VERDICTS
+    raw = json.loads(path.read_text())
+    assert raw["episode_steps"] == 2 and set(raw["batches"]) == {"2"}
+    assert set(raw["batches"]["2"]) == JAX_KEYS
+    values = _positive_numbers(raw["batches"])
+    assert values and all(math.isfinite(v) and v >= 0 for v in values)
+    assert {"cpu_model", "blas", "jax", "thread_env", "affinity", "rows"} <= set(raw)
+
+
+def test_jax_suite_without_jax(capsys: pytest.CaptureFixture[str],
+                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from platoon_env.bench import jax_speed
+
+    monkeypatch.setattr(jax_speed, "jax_installed", lambda: False)
+    assert bench.bench_main(["jax", "--quick"]) == 0
+    (line,) = capsys.readouterr().out.splitlines()
+    assert "jax is not installed" in line
