@@ -68,6 +68,7 @@ nav:
       - JAX: jax.md
       - Benchmark: benchmark.md
       - Reproduction report: reproduction.md
+      - Reliability: reliability.md
   - API reference:
       - platoon_env: api/index.md
       - core: api/core.md
