@@ -219,6 +219,8 @@ def validate(args: argparse.Namespace) -> None:
             raise
         except ValueError as exc:
             raise UsageError(str(exc)) from None
+        except FileNotFoundError as exc:
+            raise UsageError(f"argument model: {exc}") from None
     elif cmd == "bench":
         from platoon_env.core.files import check_output_dir, check_output_file
 

@@ -267,7 +267,8 @@ def validate_export(args: argparse.Namespace) -> None:
 
 def run_export(args: argparse.Namespace) -> int:
     """Handler of :func:`add_export_arguments`; returns the exit status (2: a bad
-    argument, 1: a model file missing or damaged, each one line naming it)."""
+    argument or a model file missing, 1: a model file damaged, each one line naming
+    it)."""
     import sys
 
     try:
@@ -277,8 +278,8 @@ def run_export(args: argparse.Namespace) -> int:
         print(f"platoon-env export: error: {exc}", file=sys.stderr)
         return code
     except FileNotFoundError as exc:
-        print(f"platoon-env export: error: {exc}", file=sys.stderr)
-        return 1
+        print(f"platoon-env export: error: argument model: {exc}", file=sys.stderr)
+        return 2
     for m in args.model:
         r = export_model(m, out=args.out, n_check=args.check, tolerance=args.tolerance)
         print(f"wrote {r.path}: actor {r.architecture}; max |a_numpy - a_sb3| = "

@@ -179,7 +179,7 @@ def test_a_read_only_folder_is_a_usage_error(tmp_path, capsys) -> None:  # type:
         ro.chmod(0o700)
 
 
-def test_a_folder_in_the_way_at_the_end_keeps_the_results(tmp_path) -> None:
+def test_a_folder_in_the_way_at_the_end_keeps_the_results(tmp_path: Path) -> None:
     from platoon_env.reports.reproduction import OutputLocationError, staged_folder
 
     out = tmp_path / "out"
@@ -195,7 +195,7 @@ def test_a_folder_in_the_way_at_the_end_keeps_the_results(tmp_path) -> None:
     assert (out / "keep.txt").read_text() == "keep"
 
 
-def test_an_atomic_write_that_fails_leaves_the_old_file(tmp_path) -> None:
+def test_an_atomic_write_that_fails_leaves_the_old_file(tmp_path: Path) -> None:
     from platoon_env.core.files import atomic_path, atomic_write_text
 
     f = tmp_path / "result.json"
