@@ -52,7 +52,8 @@ class CentralizedPlatoonEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``Box((N * D,), float32)``: the N per-follower observations of
     :class:`~platoon_env.envs.parallel.PlatoonParallelEnv` (D = 12, or 16 under an information
     topology: :func:`platoon_env.core.information.obs_fields`), concatenated in vehicle order
-    (the bounds are the agents' own, :func:`platoon_env.envs.spaces.joint_observation_space`).
+    (each slice has the agents' common bounds,
+    :func:`platoon_env.envs.spaces.joint_observation_space`).
 
     ## Rewards
     Sum over followers of the ParallelEnv's rewards (:func:`joint_reward`;

@@ -79,14 +79,17 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
     the env as it was: non-finite actions, bools, complex numbers, strings, ``None``, other
     shapes (``(1, 1)`` included). Nothing else is coerced. The AEC form (:func:`env`)
     checks each action when it is given.
-    Every agent has its own space object (seeding one leaves the others alone).
+    Every agent has the same bounds (one policy can serve them all) and its own space
+    object (seeding one leaves the others alone).
 
     ## Observation Space
-    Per agent ``Box((12,), float32)``, raw physical units (no normalisation); its own
-    object per agent, finite where the game bounds the field
-    (:func:`platoon_env.envs.spaces.observation_space`): time_to_go in [0, 1],
-    predecessor_input within the predecessor's input bound (u_max; for vehicle 1 the
-    largest |u_0| of the leader), and omega, mu, tau equal to the agent's constants:
+    Per agent ``Box((12,), float32)``, raw physical units (no normalisation). Every
+    agent's Box has the same bounds, so that every agent's observation lies in every
+    agent's space (parameter sharing needs no wrapper), and is its own object; finite
+    where the game bounds the field (:func:`platoon_env.envs.spaces.observation_space`):
+    time_to_go in [0, 1], predecessor_input within the largest input bound of any vehicle
+    (u_max, or the leader's largest |u_0| if larger), and omega, mu, tau in [0, inf)
+    (positive constants of the agent):
 
     | idx | field | meaning | unit |
     |---|---|---|---|

@@ -17,9 +17,12 @@ else is coerced.
 
 Every Box is float32 with float32 bound arrays, as the observations are, and every call
 returns a new object (an env caches one per agent, so that seeding one agent's space
-leaves the others' alone). An env holds its per-agent spaces in an :class:`AgentSpaces`
-mapping, which builds an agent's Box on first use: building 2N Boxes up front dominated
-the construction of a large platoon.
+leaves the others' alone). Every follower's observation space has the same bounds, and so
+has every follower's action space, so that one policy can serve them all (parameter
+sharing: RLlib's policy mapping, SuperSuit's vector envs, Tianshou's ``PettingZooEnv``).
+An env holds its per-agent spaces in an :class:`AgentSpaces` mapping, which builds an
+agent's Box on first use: building 2N Boxes up front dominated the construction of a
+large platoon.
 """
 
 from __future__ import annotations
@@ -91,57 +94,55 @@ def input_bounds(config: PlatoonConfig) -> F64:
 
 
 def observation_space(config: PlatoonConfig, vehicle: int | None = None) -> spaces.Box:
-    """Box of the observation of follower ``vehicle`` (1..N), fields in
-    :data:`platoon_env.core.sim.OBS_FIELDS`; ``vehicle=None``: the smallest Box holding every
-    follower's (the shared space of a parameter-sharing policy).
+    """Box of a follower's observation, fields in
+    :data:`platoon_env.core.sim.OBS_FIELDS`: the same bounds for every follower
+    ``vehicle`` (1..N, or ``None``), so that one policy can be shared by all of them
+    (a new object on every call).
 
-    Finite where the game bounds a field: ``time_to_go`` in [0, 1];
-    ``predecessor_input`` within the predecessor's input bound (:func:`input_bounds`);
-    ``omega``, ``mu``, ``tau`` are the vehicle's constants (low = high; with
-    ``vehicle=None`` their range over the followers). The errors, their free-response
-    predictions and the safety margin are unbounded. The layout follows the config's
-    information topology (``platoon_env.core.sim.obs_fields(config)``): its appended fields
-    are unbounded but for the remote vehicle's input, within that vehicle's bound.
+    The bounds cover every follower's observation and are never degenerate (low < high
+    on every field, as Gymnasium's checker asks):
+
+    - ``time_to_go`` in [0, 1];
+    - ``predecessor_input`` within the largest input bound of any vehicle
+      (``max(input_bounds(config))``: u_max, or the leader's largest |u_0| if that is
+      larger), the bound of every follower's predecessor;
+    - ``omega``, ``mu``, ``tau`` in [0, inf): the config only requires them to be
+      positive, and a field that is constant for one vehicle must not pin the space of
+      another;
+    - the errors, their free-response predictions and the safety margin unbounded.
+
+    The layout follows the config's information topology
+    (``platoon_env.core.sim.obs_fields(config)``): its appended fields are unbounded but
+    for the remote vehicle's input, within the same input bound as ``predecessor_input``.
     """
     n = config.n_followers
-    if vehicle is None:
+    if vehicle is None or (isinstance(vehicle, (int, np.integer)) and not isinstance(
+            vehicle, bool) and 1 <= vehicle <= n):
         low, high = _observation_bounds(config)
-        return _box(low.min(axis=0), high.max(axis=0))
-    if isinstance(vehicle, (int, np.integer)) and not isinstance(vehicle, bool) and (
-            1 <= vehicle <= n):
-        low, high = _observation_bounds(config)
-        return _box(low[int(vehicle) - 1], high[int(vehicle) - 1])
+        return _box(low, high)
     raise ValueError(f"vehicle must be in 1..{n} or None, got {vehicle!r}")
 
 
 def observation_spaces(config: PlatoonConfig) -> list[spaces.Box]:
-    """``[observation_space(config, i) for i in 1..N]``, a new Box per follower, with
-    the bounds computed once (O(N) for all N, where N calls cost O(N^2))."""
+    """``[observation_space(config, i) for i in 1..N]``: equal Boxes, a new object per
+    follower, with the bounds computed once."""
     low, high = _observation_bounds(config)
-    return [_box(lo, hi) for lo, hi in zip(low, high, strict=True)]
+    return [_box(low, high) for _ in range(config.n_followers)]
 
 
 @functools.lru_cache(maxsize=32)
 def _observation_bounds(config: PlatoonConfig) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """(low, high), (N, D) float32 read-only: every follower's observation bounds
-    (:func:`observation_space`), built once per config, so that the spaces of all N
-    agents cost O(N) together."""
-    n = config.n_followers
-    static = np.array([config.omega, config.mu, config.tau], dtype=np.float32).T  # (N, 3)
-    bounds = input_bounds(config).astype(np.float32)  # (N+1,) bound of |u_j|
+    """(low, high), (D,) float32 read-only: the bounds of every follower's observation
+    (:func:`observation_space`), built once per config."""
+    bound = np.float32(np.max(input_bounds(config)))  # > 0: u_max > 0 is validated
     dim = sim.obs_dim(config)
-    low = np.full((n, dim), -np.inf, dtype=np.float32)
-    high = np.full((n, dim), np.inf, dtype=np.float32)
-    low[:, 7], high[:, 7] = 0.0, 1.0  # time to go
-    high[:, 8] = bounds[:-1]  # u_{i-1}
-    low[:, 8] = -high[:, 8]
-    low[:, 9:12] = static
-    high[:, 9:12] = static
+    low = np.full(dim, -np.inf, dtype=np.float32)
+    high = np.full(dim, np.inf, dtype=np.float32)
+    low[7], high[7] = 0.0, 1.0  # time to go
+    low[8], high[8] = -bound, bound  # u_{i-1}
+    low[9:12] = 0.0  # omega, mu, tau > 0
     if dim > sim.OBS_DIM:  # a topology's fields: the input of vehicle j = source(i)
-        from platoon_env.core.information import remote_sources
-
-        high[:, 15] = bounds[remote_sources(config)]
-        low[:, 15] = -high[:, 15]
+        low[15], high[15] = -bound, bound
     low.setflags(write=False)
     high.setflags(write=False)
     return low, high
@@ -183,15 +184,15 @@ class AgentSpaces(Mapping[str, spaces.Box]):
 
 
 def agent_observation_spaces(config: PlatoonConfig, agents: Sequence[str]) -> AgentSpaces:
-    """Agent k of ``agents`` (follower k+1) -> ``observation_space(config, k + 1)``,
-    built on first access (:class:`AgentSpaces`)."""
-    low, high = _observation_bounds(config)  # every agent's bounds, computed once here
-    return AgentSpaces(agents, functools.partial(_row_box, low, high))
+    """Every agent of ``agents`` -> its own ``observation_space(config)`` (equal bounds,
+    distinct objects), built on first access (:class:`AgentSpaces`)."""
+    low, high = _observation_bounds(config)  # the bounds, computed once here
+    return AgentSpaces(agents, functools.partial(_shared_box, low, high))
 
 
-def _row_box(low: NDArray[np.float32], high: NDArray[np.float32], k: int) -> spaces.Box:
+def _shared_box(low: NDArray[np.float32], high: NDArray[np.float32], k: int) -> spaces.Box:
     # a module-level function under functools.partial (not a lambda), so an env pickles
-    return _box(low[k], high[k])
+    return _box(low, high)
 
 
 def _agent_action_box(config: PlatoonConfig, k: int) -> spaces.Box:
@@ -225,10 +226,11 @@ def state_space(config: PlatoonConfig) -> spaces.Box:
 
 
 def joint_observation_space(config: PlatoonConfig) -> spaces.Box:
-    """Box ``(N * 12,)`` of the N followers' observations concatenated in vehicle order
-    (the centralised views): follower i's slice is ``observation_space(config, i)``."""
+    """Box ``(N * D,)`` of the N followers' observations concatenated in vehicle order
+    (the centralised views): every follower's slice is ``observation_space(config)``."""
     low, high = _observation_bounds(config)
-    return _box(low.reshape(-1), high.reshape(-1))
+    n = config.n_followers
+    return _box(np.tile(low, n), np.tile(high, n))
 
 
 def joint_action_space(config: PlatoonConfig) -> spaces.Box:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -9,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
-from pettingzoo.utils.wrappers import BaseParallelWrapper, BaseWrapper
+from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.envs.parallel import PlatoonParallelEnv
@@ -92,26 +93,19 @@ class StandardizedObservations(BaseParallelWrapper):  # type: ignore[misc]
         return self.env.render(mode)
 
 
-class SharedObservationSpace(BaseWrapper):  # type: ignore[misc]
-    """An AEC env whose agents all report one observation space: the union Box of
-    their own spaces (elementwise lowest low and highest high); observations, rewards
-    and ends unchanged.
+def SharedObservationSpace(env: Any) -> Any:  # noqa: N802 - the old class's name
+    """Deprecated: returns ``env`` unchanged, with a ``DeprecationWarning``.
 
-    The platoon env gives each follower its own finite bounds (omega_i, mu_i, tau_i are
-    constants of the agent, its predecessor's input bound differs for vehicle 1), so
-    the spaces differ between agents; wrappers that require one space for all agents
-    (Tianshou's ``PettingZooEnv`` asserts it, SuperSuit's padding wrappers assume it)
-    get this one instead. Every observation lies in it."""
-
-    def __init__(self, env: Any) -> None:
-        super().__init__(env)
-        boxes = [env.observation_space(a) for a in env.possible_agents]
-        low = np.min([b.low for b in boxes], axis=0).astype(np.float32)
-        high = np.max([b.high for b in boxes], axis=0).astype(np.float32)
-        self._space = spaces.Box(low, high, dtype=np.float32)
-
-    def observation_space(self, agent: str) -> spaces.Box:
-        return self._space
+    It reported the union Box of the agents' observation spaces when those differed per
+    agent; every agent now has the same bounds (:mod:`platoon_env.envs.spaces`), so Tianshou,
+    SuperSuit and RLlib's shared policies take the env as it is. Kept for one release.
+    """
+    warnings.warn(
+        "SharedObservationSpace is deprecated and does nothing: every agent of the platoon "
+        "env now has the same observation space; pass the env directly",
+        DeprecationWarning, stacklevel=2,
+    )
+    return env
 
 
 def evaluate_pi(policy: Any, config: PlatoonConfig, seeds: Sequence[int]) -> NDArray[np.float64]:

@@ -4,11 +4,8 @@ Needs the ``tianshou`` extra (tested in the ``rllib`` extra's virtual environmen
 docs/frameworks.md). The recipe:
 
 * ``tianshou.env.PettingZooEnv`` takes an AEC env: our AEC form
-  (:func:`platoon_env.env`), wrapped in
-  :class:`platoon_env.frameworks.common.SharedObservationSpace` -- Tianshou asserts
-  that every agent has the same observation space, and ours differ per agent (finite
-  bounds on each vehicle's own constants); the wrapper reports their union Box and
-  changes nothing else;
+  (:func:`platoon_env.env`) as it is -- Tianshou asserts that every agent has the same
+  observation space, which ours do (:mod:`platoon_env.envs.spaces`);
 * ``tianshou.env.DummyVectorEnv`` (or ``SubprocVectorEnv``) of such envs, a
   ``MultiAgentPolicy`` (one sub-policy per agent id; the same object may serve them
   all) and ``tianshou.data.Collector`` for vectorised collection.
@@ -35,7 +32,6 @@ from tianshou.env import DummyVectorEnv, PettingZooEnv
 
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.envs.parallel import env
-from platoon_env.frameworks.common import SharedObservationSpace
 
 __all__ = [
     "ConstantPolicy",
@@ -50,7 +46,7 @@ def make_env(config: PlatoonConfig | None = None, **overrides: Any) -> PettingZo
     """Tianshou's ``PettingZooEnv`` of the platoon game's AEC form (module docstring);
     ``config`` / ``overrides`` as for :func:`platoon_env.env` (without a config: the
     registered id's defaults, actions in [-1, 1])."""
-    return PettingZooEnv(SharedObservationSpace(env(config, **overrides)))
+    return PettingZooEnv(env(config, **overrides))
 
 
 def make_vector_env(n: int, config: PlatoonConfig | None = None,

@@ -20,7 +20,6 @@ from platoon_env.core.information import (
     INFO_KEYS,
     delay_steps,
     draw,
-    info_model,
     init,
     obs_fields,
 )
@@ -283,12 +282,13 @@ def test_observation_space_follows_the_layout(topology: str) -> None:
             assert env.observation_space(a).contains(o), (a, o)
         obs, *_ = env.step({a: np.full(1, 3.0, np.float32) for a in env.agents})
     if topology != "predecessor":
-        # the remote input is bounded by the remote vehicle's bound
+        # the remote input is bounded by the largest input bound of any vehicle, the
+        # same for every vehicle (one space for all: parameter sharing)
         lead = float(np.max(np.abs(cfg.leader_accel)))  # type: ignore[arg-type]
-        assert observation_space(cfg, 1).high[15] == np.float32(lead)
-        src = info_model(model_of(cfg)).source
-        assert observation_space(cfg, 4).high[15] == (
-            np.float32(cfg.u_max) if src[3] > 0 else np.float32(lead))
+        bound = np.float32(max(lead, cfg.u_max))
+        assert observation_space(cfg, 1).high[15] == bound
+        assert observation_space(cfg, 4).high[15] == bound
+        assert observation_space(cfg, 4).low[15] == -bound
 
 
 # ------------------------------------------------------------------ batched adapters

@@ -50,35 +50,36 @@ def test_spaces_are_float32_with_documented_bounds(scale: str) -> None:
     np.testing.assert_array_equal(joint_action_space(cfg).high, np.full(4, bound))
 
 
-def test_observation_bounds_per_vehicle() -> None:
-    """Finite where the game bounds a field: time to go, the predecessor's input (the
-    leader's largest |u_0| for vehicle 1, u_max behind it), the vehicle's constants;
-    vehicle=None is the smallest Box holding all of them."""
+def test_observation_bounds_are_common_to_every_vehicle() -> None:
+    """Finite where the game bounds a field, the same bounds for every vehicle (and
+    vehicle=None): time to go in [0, 1], the predecessor's input within the largest
+    input bound of any vehicle, the vehicle's constants in [0, inf); no field with
+    low == high."""
     cfg = make_config("leader_braking", u_max=7.0, omega=(3.0, 5.0, 8.0, 4.0),
                       tau=(0.5, 0.4, 0.6, 0.7))
     u0 = float(np.max(np.abs(cfg.leader_accel)))
     assert u0 > 0
     np.testing.assert_array_equal(input_bounds(cfg), [u0, 7.0, 7.0, 7.0, 7.0])
     unbounded = [0, 1, 2, 3, 4, 5, 6]
+    shared = observation_space(cfg)
     for i in range(1, 5):
         box = observation_space(cfg, i)
         _float32_box(box)
+        assert box == shared and box is not shared
         assert np.isinf(box.low[unbounded]).all() and np.isinf(box.high[unbounded]).all()
         assert (box.low[7], box.high[7]) == (0.0, 1.0)
-        pred = u0 if i == 1 else 7.0
-        assert (box.low[8], box.high[8]) == (np.float32(-pred), np.float32(pred))
-        const = np.array([cfg.omega[i - 1], cfg.mu[i - 1], cfg.tau[i - 1]], np.float32)
-        np.testing.assert_array_equal(box.low[9:], const)
-        np.testing.assert_array_equal(box.high[9:], const)
-    shared = observation_space(cfg)
-    assert shared.high[8] == 7.0
-    np.testing.assert_array_equal(shared.low[9:], np.float32([3.0, min(cfg.mu), 0.4]))
-    np.testing.assert_array_equal(shared.high[9:], np.float32([8.0, max(cfg.mu), 0.7]))
+        assert (box.low[8], box.high[8]) == (np.float32(-7.0), np.float32(7.0))
+        np.testing.assert_array_equal(box.low[9:], np.zeros(3, np.float32))
+        assert np.isposinf(box.high[9:]).all()
+        assert (box.low < box.high).all()
+    # a leader input bound above u_max bounds every vehicle's predecessor input
+    big = make_config("leader_braking", u_max=0.5 * u0)
+    assert observation_space(big, 2).high[8] == np.float32(u0)
     for bad in (0, 5, 1.0, True):
         with pytest.raises(ValueError, match=r"vehicle must be in 1..4"):
             observation_space(cfg, bad)  # type: ignore[arg-type]
-    # constant-velocity leader: vehicle 1's predecessor input is exactly 0
-    assert observation_space(paper_example(), 1).high[8] == 0.0
+    # constant-velocity leader: vehicle 1's bound is u_max too, not a degenerate [0, 0]
+    assert observation_space(paper_example(), 1).high[8] == np.float32(paper_example().u_max)
     st = state_space(cfg)
     assert (st.low[0], st.high[0]) == (0.0, 1.0)
     assert st.low[1] == st.high[1] == 0.0  # p_0 - p_0

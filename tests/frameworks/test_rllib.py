@@ -141,3 +141,35 @@ def test_two_node_cluster_on_loopback(tmp_path: Path) -> None:
         subprocess.run(["ip", "netns", "exec", ns, str(bindir / "ray"), "stop", "--force"],
                        cwd=ROOT, env=env, capture_output=True, timeout=120)
         subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+
+
+def test_one_policy_for_all_agents_on_the_plain_env(local_ray: object) -> None:
+    """RLlib's shared-policy mapping on the env as it is (no observation wrapper): every
+    agent's space is the policy's, and one PPO iteration trains it."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.tune.registry import register_env
+
+    cfg = paper_example(horizon=2.0, dt=0.2, action_scale="normalized", u_max=3.0)
+    name = "platoon_env_plain_shared"
+    register_env(name, lambda _: ParallelPettingZooEnv(PlatoonParallelEnv(cfg)))
+    probe = PlatoonParallelEnv(cfg)
+    spaces = [probe.observation_space(a) for a in probe.possible_agents]
+    assert all(s == spaces[0] for s in spaces)
+    algo = (
+        PPOConfig()
+        .environment(name)
+        .env_runners(num_env_runners=0)
+        .multi_agent(policies={"shared"}, policy_mapping_fn=lambda aid, *a, **k: "shared")
+        .training(train_batch_size_per_learner=40, minibatch_size=20, num_epochs=1)
+        .learners(num_learners=0)
+        .debugging(seed=0)
+        .build_algo()
+    )
+    try:
+        res = algo.train()
+        assert res["training_iteration"] == 1
+        module = algo.get_module("shared")
+        assert module.observation_space == spaces[0]
+        assert module.action_space == probe.action_space("vehicle_1")
+    finally:
+        algo.stop()
