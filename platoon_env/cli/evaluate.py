@@ -92,10 +92,24 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
                    help="run the rollouts and NashConv as Ray tasks "
                         "(platoon_env.frameworks.ray_eval; needs ray): on a local Ray, or on "
                         "the cluster at ADDRESS (HOST:PORT or 'auto'); the table is the same")
+    p.add_argument("--ray-timeout", default=60.0, type=_seconds, metavar="SECONDS",
+                   help="with --ray ADDRESS: give up, with one line naming the address, "
+                        "when the cluster has not answered after SECONDS (default 60)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 if some policy raised (its row is an error row; "
                         "without --strict the table is written and the status is 0)")
     return p
+
+
+def _seconds(text: str) -> float:
+    """argparse ``type=`` of a timeout: a positive, finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
 
 
 def _stem(text: str) -> str:
@@ -178,7 +192,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             return 2
         table = evaluate_ray(policies, args.scenarios, seeds, nashconv=not args.no_nashconv,
                              progress=True, rollouts=rolls,
-                             address=None if args.ray == "local" else args.ray)
+                             address=None if args.ray == "local" else args.ray,
+                             timeout_s=getattr(args, "ray_timeout", 60.0))
     else:
         table = evaluate(policies, args.scenarios, seeds, nashconv=not args.no_nashconv,
                          progress=True, rollouts=rolls)

@@ -25,8 +25,10 @@ Example::
 
 from __future__ import annotations
 
+import logging
 import math
 import os
+import threading
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -39,7 +41,8 @@ from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.scenarios import make_config
 from platoon_env.zoo import evaluate
 
-__all__ = ["RAY_MISSING", "evaluate_ray", "init_ray", "ray_available", "task_stats"]
+__all__ = ["CONNECT_TIMEOUT_S", "RAY_MISSING", "TASK_TIMEOUT_S", "RayTimeoutError",
+           "evaluate_ray", "init_ray", "ray_available", "task_stats"]
 
 #: environment of the Ray workers started by :func:`init_ray`
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
@@ -59,10 +62,32 @@ def ray_available() -> bool:
     return importlib.util.find_spec("ray") is not None
 
 
-def init_ray(address: str | None = None, num_cpus: int | None = None) -> Any:
+#: default seconds :func:`init_ray` waits for the cluster at an address to answer
+CONNECT_TIMEOUT_S = 60.0
+#: default seconds :func:`evaluate_ray` waits for the next of its tasks to finish
+TASK_TIMEOUT_S = 600.0
+
+
+class RayTimeoutError(TimeoutError):
+    """A Ray cluster did not answer, or no task of an evaluation finished, in time."""
+
+
+def _check_timeout(name: str, value: float | None) -> None:
+    if value is not None and not (isinstance(value, int | float) and value > 0
+                                  and math.isfinite(value)):
+        raise ValueError(f"{name} must be a positive number of seconds or None, "
+                         f"got {value!r}")
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None,
+             timeout_s: float | None = CONNECT_TIMEOUT_S) -> Any:
     """Connect to the Ray cluster at ``address`` (``"HOST:PORT"`` or ``"auto"``), or
     start a local Ray with ``num_cpus`` (default: every core); a Ray this process has
-    already initialised is used as it is. Returns the ``ray`` module."""
+    already initialised is used as it is. Returns the ``ray`` module.
+
+    A connection that has not succeeded after ``timeout_s`` seconds (None: wait as long
+    as Ray does) raises :class:`RayTimeoutError` naming the address."""
+    _check_timeout("timeout_s", timeout_s)
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -71,11 +96,79 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> Any:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing sent anywhere
         env = {"env_vars": dict(WORKER_ENV)}
         if address:
-            ray.init(address=address, runtime_env=env, log_to_driver=False)
+            _connect(ray, address, timeout_s, runtime_env=env, log_to_driver=False)
         else:
             ray.init(num_cpus=num_cpus, runtime_env=env, include_dashboard=False,
                      log_to_driver=False)
     return ray
+
+
+class _NotMainThread(logging.Filter):
+    """Drops ray's note that a driver connected off the main thread sets no SIGTERM
+    handler: the deadline below is why it runs there, and the CLI handles signals."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "SIGTERM handler is not set" not in record.getMessage()
+
+
+def _connect(ray: Any, address: str, timeout_s: float | None, **kwargs: Any) -> None:
+    """``ray.init(address=address, **kwargs)`` under a deadline.
+
+    Ray has no single connect timeout: an unreachable GCS is retried for minutes, one
+    try already waits on several internal timeouts, and the settings that shorten them
+    (``RAY_gcs_server_port_wait_time_s``, ``RAY_gcs_rpc_server_connect_timeout_s``) are
+    environment variables, some read once per process. So the
+    connect runs in a daemon thread joined with ``timeout_s``; a connect that succeeds
+    after the caller gave up shuts its Ray down again, so that nothing is left
+    connected behind the error."""
+    if timeout_s is None:
+        ray.init(address=address, **kwargs)
+        return
+    done = threading.Event()
+    lock = threading.Lock()
+    state: dict[str, Any] = {"gave_up": False, "error": None}
+
+    def connect() -> None:
+        try:
+            ray.init(address=address, **kwargs)
+        except BaseException as exc:  # handed to the caller's thread
+            state["error"] = exc
+        with lock:
+            late = state["gave_up"]
+            done.set()
+        if late and state["error"] is None:
+            ray.shutdown()
+
+    quiet = _NotMainThread()
+    log = logging.getLogger("ray._private.worker")
+    log.addFilter(quiet)
+    try:
+        threading.Thread(target=connect, name="ray-connect", daemon=True).start()
+        done.wait(timeout_s)
+        with lock:
+            if not done.is_set():
+                state["gave_up"] = True
+    finally:
+        log.removeFilter(quiet)
+    if state["gave_up"]:
+        raise RayTimeoutError(f"no Ray cluster answered at {address} within {timeout_s:g} s "
+                              "(a longer wait: --ray-timeout / timeout_s)")
+    if state["error"] is not None:
+        raise state["error"]
+
+
+def _get(ray: Any, refs: list[Any], timeout_s: float | None) -> list[Any]:
+    """``ray.get(refs)``, failing with :class:`RayTimeoutError` when none of the tasks
+    still running finishes within ``timeout_s`` seconds (a lost cluster or a hung task),
+    however long the whole batch takes."""
+    pending = list(refs)
+    while timeout_s is not None and pending:
+        ready, pending = ray.wait(pending, num_returns=len(pending), timeout=timeout_s)
+        if not ready:
+            raise RayTimeoutError(f"no Ray task finished within {timeout_s:g} s "
+                                  f"({len(pending)} of {len(refs)} still waiting; a longer "
+                                  "wait: task_timeout_s)")
+    return list(ray.get(refs))
 
 
 #: policies a worker made from a spec, by (spec, config): ``evaluate`` makes a policy
@@ -182,12 +275,17 @@ def evaluate_ray(
     address: str | None = None,
     num_cpus: int | None = None,
     stats: dict[str, Any] | None = None,
+    timeout_s: float | None = CONNECT_TIMEOUT_S,
+    task_timeout_s: float | None = TASK_TIMEOUT_S,
 ) -> EvaluationTable:
     """:func:`platoon_env.analysis.evaluation.evaluate` with one Ray task per (policy, scenario,
-    seed) (same arguments, same table); ``address`` / ``num_cpus`` as in
-    :func:`init_ray`. ``stats`` (a dict) receives the per-task timings
-    (:func:`task_stats`). Specs and policy objects travel to the workers by pickle."""
-    ray = init_ray(address, num_cpus)
+    seed) (same arguments, same table); ``address`` / ``num_cpus`` / ``timeout_s`` (the
+    connect's) as in :func:`init_ray`. ``task_timeout_s``: the longest wait for the next
+    task to finish before :class:`RayTimeoutError` (None: no limit). ``stats`` (a dict)
+    receives the per-task timings (:func:`task_stats`). Specs and policy objects travel
+    to the workers by pickle."""
+    _check_timeout("task_timeout_s", task_timeout_s)
+    ray = init_ray(address, num_cpus, timeout_s)
     seed_list = list(seeds)
     keep = keep_rollouts or rollouts is not None
     remote = ray.remote(num_cpus=1)(_one_seed)
@@ -212,7 +310,16 @@ def evaluate_ray(
                                       for s in case_seeds]))
     all_parts: list[dict[str, Any]] = []
     for sname, cfg, refs in jobs:
-        parts = ray.get(refs)
+        try:
+            parts = _get(ray, refs, task_timeout_s)
+        except RayTimeoutError:  # leave no work of ours running on the cluster
+            for _, _, rs in jobs:
+                for ref in rs:
+                    try:
+                        ray.cancel(ref)
+                    except Exception:  # already finished, or its node is gone
+                        pass
+            raise
         all_parts.extend(parts)
         row = _combine(sname, cfg.n_followers, parts, nashconv)
         label = row["policy"]

@@ -7,6 +7,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +23,11 @@ pytest.importorskip("ray")
 
 from platoon_env.analysis.evaluation import EvaluationTable  # noqa: E402
 from platoon_env.cli.evaluate import evaluate_main  # noqa: E402
-from platoon_env.frameworks.ray_eval import evaluate_ray  # noqa: E402
+from platoon_env.cli.main import main as cli_main  # noqa: E402
+from platoon_env.frameworks.ray_eval import RayTimeoutError, evaluate_ray  # noqa: E402
 from platoon_env.zoo import evaluate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -98,3 +107,93 @@ def test_cli_ray_flag_writes_the_same_table(local_ray: Any, tmp_path: Path,
     assert a["rows"] == b["rows"] and a["episodes"] == b["episodes"]
     assert (tmp_path / "local" / "evaluation.md").read_text() == \
         (tmp_path / "ray" / "evaluation.md").read_text()
+
+
+def _netns(name: str) -> bool:
+    if shutil.which("ip") is None or os.geteuid() != 0:
+        return False
+    return subprocess.run(["ip", "netns", "add", name], capture_output=True).returncode == 0
+
+
+def test_cluster_address_timeout_on_loopback(tmp_path: Path) -> None:
+    """``evaluate --ray ADDRESS`` with nothing listening there ends after
+    ``--ray-timeout`` with one line naming the address and the timeout, status 1 (Ray
+    alone retries the connection for minutes); with a head node there, the same command
+    connects (the deadline runs the connect off the main thread) and writes its table.
+    In a loopback-only network namespace: Ray rewrites 127.0.0.1 to the host's own
+    address, where a port might answer."""
+    ns = f"platoon-raytmo-{uuid.uuid4().hex[:8]}"
+    if not _netns(ns):
+        pytest.skip("needs root and 'ip netns' (a namespace whose only address is "
+                    "127.0.0.1, so that nothing listens at 127.0.0.1:1)")
+    bindir = Path(sys.executable).parent
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OPENBLAS_NUM_THREADS": "1"}
+    env.pop("PLATOON_ENV_TRACEBACK", None)
+
+    def run(*cmd: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(["ip", "netns", "exec", ns, *cmd], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=120)
+
+    def evaluate_at(address: str, out: Path) -> subprocess.CompletedProcess[str]:
+        return run(sys.executable, "-m", "platoon_env.cli.main", "evaluate", "--ray",
+                   address, "--ray-timeout", "4", "--policies", "zero", "--seeds", "1",
+                   "--no-nashconv", "--out", str(out))
+
+    try:
+        up = run("ip", "link", "set", "lo", "up")
+        assert up.returncode == 0, up.stderr
+        t0 = time.perf_counter()
+        lost = evaluate_at("127.0.0.1:1", tmp_path / "lost")
+        wall = time.perf_counter() - t0
+        lines = [ln for ln in lost.stderr.splitlines() if "platoon-env evaluate: error:" in ln]
+        assert lost.returncode == 1, lost.stdout + lost.stderr
+        assert lines == ["platoon-env evaluate: error: RayTimeoutError: no Ray cluster "
+                         "answered at 127.0.0.1:1 within 4 s (a longer wait: --ray-timeout "
+                         "/ timeout_s)"], lost.stderr
+        assert "Traceback" not in lost.stderr
+        # the interpreter's start and ray's import come on top of the 4 s wait
+        assert 4.0 <= wall < 4.0 + 30, wall
+        assert not (tmp_path / "lost").exists()
+
+        port = "6392"
+        head = run(str(bindir / "ray"), "start", "--head", "--node-ip-address=127.0.0.1",
+                   f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
+                   "--disable-usage-stats")
+        assert head.returncode == 0, head.stdout + head.stderr
+        ok = evaluate_at(f"127.0.0.1:{port}", tmp_path / "ok")
+        assert ok.returncode == 0, ok.stdout[-2000:] + ok.stderr[-2000:]
+        assert (tmp_path / "ok" / "evaluation.json").is_file()
+        assert "SIGTERM handler" not in ok.stderr
+    finally:
+        run(str(bindir / "ray"), "stop", "--force")
+        subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+
+
+def test_timeouts_are_checked() -> None:
+    with pytest.raises(ValueError, match="task_timeout_s"):
+        evaluate_ray(["zero"], seeds=[0], task_timeout_s=0)
+    with pytest.raises(ValueError, match="timeout_s"):
+        evaluate_ray(["zero"], seeds=[0], timeout_s=-1.0)
+    for bad in ("abc", "0", "-3", "inf", "nan"):
+        with pytest.raises(SystemExit) as exc:
+            cli_main(["evaluate", "--ray", "127.0.0.1:1", "--ray-timeout", bad])
+        assert exc.value.code == 2
+
+
+def test_task_wait_is_bounded(local_ray: Any) -> None:
+    """A task that does not finish within ``task_timeout_s`` ends the wait with
+    :class:`RayTimeoutError` (a lost node or a hung worker), not a hang."""
+
+    class Slow:
+        name = "slow"
+
+        def reset(self, env: Any) -> None:
+            time.sleep(10)
+
+        def act(self, obs: Any) -> Any:
+            return {a: 0.0 * o[3:4] for a, o in obs.items()}
+
+    t0 = time.perf_counter()
+    with pytest.raises(RayTimeoutError, match=r"no Ray task finished within 1 s \(1 of 1"):
+        evaluate_ray([Slow()], ["paper_random"], [0], nashconv=False, task_timeout_s=1.0)
+    assert time.perf_counter() - t0 < 20
