@@ -291,3 +291,111 @@ def test_no_seeds_for_a_random_scenario_is_an_argument_error() -> None:
         evaluate(["zero"], ["paper_random"], seeds=[], nashconv=False)
     # a fixed initial state needs no seed
     assert evaluate(["zero"], [paper_example(dt=0.1)], seeds=[], nashconv=False).rows
+
+
+# ------------------------------------------------ aggregates against a hand aggregation
+# Scenarios where the leader moves, with random initial states (so the seeds' episodes
+# differ), a coarse grid and a tight input bound (so some inputs are clipped and some
+# episodes collide); 4 seeds for 4 followers, so that a mean over the wrong axis keeps
+# its shape and only its values can give it away.
+_MOVING = ("leader_braking", "stop_and_go")
+_AGG_SEEDS = [5, 0, 9, 2]
+_AGG_POLICIES = ["zero", "linear", "nash_discrete"]
+
+
+def _moving(name: str) -> PlatoonConfig:
+    return make_config(name, dt=0.5, init_noise=(1.5, 1.0, 0.5), u_max=2.0)
+
+
+def _hand_metrics(cfg: PlatoonConfig, r) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    """An episode's metrics from the rollout's raw arrays, vehicle by vehicle."""
+    n, d, safe = cfg.n_followers, np.atleast_1d(cfg.spacing), np.atleast_1d(cfg.safe_distance)
+    x, u = r.x, r.u  # (K+1, N+1, 3), (K, N+1), leader first
+    gap = [x[:, i - 1, 0] - x[:, i, 0] for i in range(1, n + 1)]  # N arrays (K+1,)
+    hit = [bool((gap[i] < safe[i]).any()) for i in range(n)]
+    energy = 0.0
+    for i in range(1, n + 1):  # the followers' inputs only: the leader's are given
+        for k in range(u.shape[0]):
+            energy += cfg.dt * u[k, i] ** 2
+    first = max(abs(g) for g in gap[0] - d[0])
+    last = max(abs(g) for g in gap[-1] - d[-1])
+    return {
+        "J_sum": float(sum(r.pi)), "J_mean": float(sum(r.pi) / n),
+        "collision": float(any(hit)), "collided_vehicles": float(sum(hit)),
+        "min_gap": float(min(g.min() for g in gap)),
+        "terminal_spacing_error": float(max(abs(gap[i][-1] - d[i]) for i in range(n))),
+        "terminal_velocity_error": float(max(abs(x[-1, i - 1, 1] - x[-1, i, 1])
+                                             for i in range(1, n + 1))),
+        "control_energy": float(energy),
+        "string_stability": float(last / first),
+        "clipped_steps": float(r.clipped.sum()),
+    }
+
+
+@pytest.fixture(scope="module")
+def moving_table():  # type: ignore[no-untyped-def]
+    return evaluate(_AGG_POLICIES, [_moving(s) for s in _MOVING], _AGG_SEEDS, nashconv=True)
+
+
+def test_every_aggregate_is_the_hand_aggregation_of_differing_episodes(
+        moving_table) -> None:  # type: ignore[no-untyped-def]
+    from platoon_env.zoo.specs import make_policy
+
+    table = moving_table
+    assert len(table.rows) == len(_MOVING) * len(_AGG_POLICIES)
+    varied: set[str] = set()
+    for sname in _MOVING:
+        cfg = _moving(sname)
+        for spec in _AGG_POLICIES:
+            row = table.row(spec, sname)
+            assert row["seeds"] == len(_AGG_SEEDS) and not row.get("error_type")
+            rolls = [rollout(cfg, make_policy(spec, cfg), s) for s in _AGG_SEEDS]
+            hand = [_hand_metrics(cfg, r) for r in rolls]
+            J = np.array([r.pi for r in rolls])  # (S, N)
+            for i in range(cfg.n_followers):
+                assert row[f"J_{i + 1}"] == pytest.approx(np.mean(J[:, i]), rel=1e-12)
+            for c in METRIC_COLUMNS:
+                vals = np.array([h[c] for h in hand])
+                want = vals.min() if c == "min_gap" else vals.mean()
+                assert row[c] == pytest.approx(want, rel=1e-9, abs=1e-12), (sname, spec, c)
+                if np.ptp(vals) > 1e-9 * max(1.0, np.abs(vals).max()):
+                    varied.add(c)
+            sums = J.sum(axis=1)
+            assert row["J_sum_std"] == pytest.approx(
+                np.sqrt(np.mean((sums - sums.mean()) ** 2)), rel=1e-9)
+            # the episodes behind the row, seed by seed
+            eps = [e for e in table.episodes if (e["policy"], e["scenario"]) == (spec, sname)]
+            assert [e["seed"] for e in eps] == _AGG_SEEDS
+            for e, h, r in zip(eps, hand, rolls, strict=True):
+                assert e["J"] == pytest.approx(r.pi.tolist(), rel=1e-12)
+                for c in METRIC_COLUMNS:
+                    assert e[c] == pytest.approx(h[c], rel=1e-9, abs=1e-12), (spec, c)
+    # every column was checked on seeds whose values differ (no all-equal aggregate)
+    assert varied == set(METRIC_COLUMNS)
+    zero = table.row("zero", "leader_braking")
+    assert zero["control_energy"] == 0.0  # though the leader brakes: followers' inputs only
+    assert 0 < table.row("nash_discrete", "leader_braking")["collision"] < 1
+
+
+def test_nash_conv_columns_are_the_means_of_the_per_seed_values(
+        moving_table) -> None:  # type: ignore[no-untyped-def]
+    from platoon_env.analysis.nashconv import nash_conv
+    from platoon_env.zoo.specs import make_policy
+
+    spread = []
+    for sname in _MOVING:
+        cfg = _moving(sname)
+        for spec in _AGG_POLICIES:
+            row = moving_table.row(spec, sname)
+            gains = []
+            for s in _AGG_SEEDS:  # one seed at a time
+                res = nash_conv(cfg, make_policy(spec, cfg), seeds=[s])
+                gains.append(res.pi_policy[0] - res.pi_br[0])  # (N,)
+            G = np.array(gains)  # (S, N)
+            nc = G.sum(axis=1)  # (S,)
+            assert row["nash_conv"] == pytest.approx(nc.mean(), rel=1e-7, abs=1e-8)
+            for i in range(cfg.n_followers):
+                assert row[f"nash_conv_{i + 1}"] == pytest.approx(G[:, i].mean(), rel=1e-7,
+                                                                  abs=1e-8), (spec, i)
+            spread.append(np.ptp(G, axis=0).max())
+    assert max(spread) > 1.0  # the seeds' gains differ
