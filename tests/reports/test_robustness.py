@@ -83,3 +83,53 @@ def test_train_runs_with_the_information_options(tmp_path: Path) -> None:
     assert (out / "model.zip").exists()
     res = json.loads((out / "result.json").read_text())
     assert res  # the final held-out evaluation ran on the imperfect-information config
+
+
+def _hand_cell(config: object, spec: str, seeds: list[int]) -> dict[str, float]:
+    """A cell by hand: the rollouts of ``seeds``, their metrics from the raw arrays."""
+    from platoon_env.analysis.rollout import rollout
+    from platoon_env.zoo.specs import make_policy
+
+    J, hit, low, ratio = [], [], [], []
+    for s in seeds:
+        r = rollout(config, make_policy(spec, config), seed=s)  # type: ignore[arg-type]
+        gaps = r.x[:, :-1, 0] - r.x[:, 1:, 0]  # (K+1, N)
+        y = gaps - np.atleast_1d(r.config.spacing)
+        J.append(float(np.sum(r.pi)))
+        hit.append(float(np.any(gaps < np.atleast_1d(r.config.safe_distance))))
+        low.append(float(gaps.min()))
+        ratio.append(float(np.abs(y[:, -1]).max() / np.abs(y[:, 0]).max()))
+    return {"J_sum": float(np.mean(J)), "collision": float(np.mean(hit)),
+            "min_gap": float(np.min(low)), "string_stability": float(np.mean(ratio)),
+            "episodes": len(seeds)}
+
+
+def test_sweep_cells_are_the_hand_loop_over_their_seeds() -> None:
+    """Every cell of a small sweep on leader_braking (the leader brakes) against a hand
+    loop: a random setting (loss, noise) over all the seeds, a deterministic one (delay,
+    perfect information) once, on seed 0; means of J_sum, the collision rate and the
+    string ratio, the smallest gap of all episodes."""
+    seeds = [3, 1, 4]
+    sweeps = {"delay_s": (0.0, 0.2), "loss": (0.3,), "noise": (1.0, 2.0)}
+    policies = ["linear", "nash_discrete"]
+    res = rb.sweep(policies, scenarios=["leader_braking"], sweeps=sweeps, seeds=seeds)
+    base = rb.scenario("leader_braking")
+    cells = res.cells["leader_braking"]
+    keys = [(o, v) for o, vs in sweeps.items() for v in vs] + [("realistic", 1.0)]
+    mixed = 0
+    for spec in policies:
+        assert sorted(cells[spec]) == sorted(keys)
+        for opt, v in keys:
+            kw = dict(rb.REALISTIC) if opt == "realistic" else {opt: v}
+            opts = rb.setting_options(base, **kw)
+            random = opts["packet_loss"] > 0 or max(opts["sensor_noise"]) > 0
+            want = _hand_cell(base.replace(**opts), spec, seeds if random else [0])
+            got = cells[spec][(opt, v)].to_dict()
+            assert got["episodes"] == want["episodes"], (spec, opt, v)
+            for c in ("J_sum", "collision", "min_gap", "string_stability"):
+                assert got[c] == pytest.approx(want[c], rel=1e-9), (spec, opt, v, c)
+            mixed += 0 < got["collision"] < 1
+    # the noisy cells' episodes differ: some collide and some do not
+    assert mixed > 0
+    noisy = cells["nash_discrete"]
+    assert len({noisy[k].J_sum for k in [("noise", 1.0), ("noise", 2.0), ("delay_s", 0.0)]}) == 3
