@@ -279,7 +279,8 @@ def rollout_batch(
     for k in range(K):
         obs = batch.observe()
         raw = np.asarray(inputs(obs), dtype=np.float64).reshape(S, n)
-        clipped[:, k] = np.abs(raw) > config.u_max
+        # an ended episode applies no input: its steps after the end are never clipped
+        clipped[live, k] = np.abs(raw[live]) > config.u_max
         cmd = np.clip(raw, -config.u_max, config.u_max)
         rows = None if live.all() else np.flatnonzero(live)
         res = batch.step(cmd, rows)
@@ -288,7 +289,8 @@ def rollout_batch(
         ended = live & (res.terminated | res.truncated)
         steps[ended & (k + 1 < K)] = k + 1
         live &= ~ended
-        if not live.any():
+        if not live.any():  # the rows left hold the frozen state, not np.empty's bytes
+            x[:, k + 2:] = x[:, k + 1, None]
             break
     s = batch.state
     comps = {
