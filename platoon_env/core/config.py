@@ -53,6 +53,19 @@ DEFAULT_U_MAX = 1.0e6
 #: The bound of the RL scenarios (with ``action_scale="normalized"``, action 1 = 50 m/s^2).
 RL_U_MAX = 50.0
 
+#: The action bound of the ``-v1`` ids [m/s^2]: the framework recipes' (SB3, TorchRL,
+#: RLlib train with u_max = 3 m/s^2; the Nash inputs of the named scenarios stay within it).
+LEARNING_U_MAX = 3.0
+
+#: The reward unit of the ``-v1`` ids (``PlatoonConfig.reward_scale``), from a reference
+#: return: the zero-input social cost of the paper example's start (the nominal start of
+#: ``paper_example`` and ``paper_random``), J0 = sum_i J_i = 4041.9, over 10 and rounded.
+#: A centralised Gymnasium agent is paid the sum over the followers, so its unit is
+#: J0 / 10 -> 400; a PettingZoo agent is paid its own share, so its unit is J0 / (10 N)
+#: -> 100 (N = 4): units in which a random-action episode returns between 1 and 100 in
+#: magnitude (docs/env.md, Registered ids).
+REWARD_SCALE_JOINT_V1 = 400.0
+REWARD_SCALE_PER_VEHICLE_V1 = 100.0
 
 #: Smallest engine lag relative to the step, tau_i / dt (and leader_tau / dt). Below it the
 #: lag is not resolved by any float64 grid quantity (e^{-dt/tau} underflows long before,
@@ -192,6 +205,10 @@ class PlatoonConfig:
             ``"predecessor_leader"`` (also the leader's state and input over V2V) or
             ``"two_predecessor"`` (also the state and input of vehicle i-2; the
             leader's for vehicles 1 and 2). See docs/information.md.
+        reward_scale: the unit of the rewards, > 0: every reward is the PI's step
+            increment (negated) divided by it, so the return is -J_i / reward_scale
+            (``info["pi"]`` stays J_i, unscaled). Default 1, the PI's own unit; the
+            ``-v1`` ids set it from a reference return (docs/env.md, Registered ids).
         name: free-form label of the scenario.
     """
 
@@ -219,6 +236,7 @@ class PlatoonConfig:
     v2v_delay: int = 0
     packet_loss: float = 0.0
     topology: Topology = "predecessor"
+    reward_scale: float = 1.0
     name: str = "custom"
     _x0: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
@@ -265,7 +283,7 @@ class PlatoonConfig:
                     raise ValueError(f"{fname}[{i}] (vehicle {i + 1}) must be > 0, got {v!r}")
             set_(self, fname, vals)
 
-        for fname in ("epsilon", "horizon", "dt", "u_max"):
+        for fname in ("epsilon", "horizon", "dt", "u_max", "reward_scale"):
             v = _finite(fname, getattr(self, fname))
             if v <= 0:
                 raise ValueError(f"{fname} must be > 0, got {getattr(self, fname)!r}")

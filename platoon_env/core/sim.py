@@ -484,6 +484,8 @@ def _step(model: Model, state: SimState, u_followers: F64, F: F64 | None,
         phi, state.shaping_offset,  # potential, shaping_offset
         out.min_gap, out.in_collision, out.collided, done,
     )
+    if cfg.reward_scale != 1.0:  # the rewards' unit (PlatoonConfig.reward_scale)
+        reward = reward / cfg.reward_scale
     return StepResult(new_state, reward, terminated, truncated, out.u)
 
 

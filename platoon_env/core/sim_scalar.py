@@ -201,6 +201,8 @@ def one_step(model: Model, one: OneState, u_followers: list[float]
     elif at_end:
         cost = terminal_cost(model, np.array([[f[:3] for f in fields]]))[0].tolist()
         reward = [r - q for r, q in zip(reward, cost, strict=True)]
+    if cfg.reward_scale != 1.0:  # the rewards' unit (PlatoonConfig.reward_scale)
+        reward = [r / cfg.reward_scale for r in reward]
     terminated = at_end or (cfg.terminate_on_collision and any(in_coll))
     new = new._replace(terminal=terminal, collision_cost=collision_cost,
                        potential=potential, done=terminated)

@@ -16,7 +16,13 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from platoon_env.core import game, information, initial_states, sim
 from platoon_env.core import sim_scalar as sim_one
-from platoon_env.core.config import RL_U_MAX, PlatoonConfig
+from platoon_env.core.config import (
+    LEARNING_U_MAX,
+    REWARD_SCALE_JOINT_V1,
+    REWARD_SCALE_PER_VEHICLE_V1,
+    RL_U_MAX,
+    PlatoonConfig,
+)
 from platoon_env.core.model import model_of
 from platoon_env.core.scenarios import paper_example
 from platoon_env.envs.batch import check_count, check_seed
@@ -32,16 +38,22 @@ from platoon_env.envs.spaces import (
 )
 
 # agent_name and the space builders are re-exported for existing imports; their home
-# is platoon_env.envs.spaces.
+# is platoon_env.envs.spaces (the -v1 constants': platoon_env.core.config).
 __all__ = [
     "AgentID",
     "PlatoonParallelEnv",
+    "LEARNING_U_MAX",
+    "REWARD_SCALE_JOINT_V1",
+    "REWARD_SCALE_PER_VEHICLE_V1",
     "RL_DEFAULTS",
+    "RL_DEFAULTS_V1",
     "action_space",
     "agent_name",
     "env",
+    "env_v1",
     "observation_space",
     "parallel_env",
+    "parallel_env_v1",
     "state_space",
 ]
 
@@ -443,6 +455,14 @@ class PlatoonParallelEnv(ParallelEnv[AgentID, NDArray[np.float32], NDArray[np.fl
 #: scenarios' bound). ``overrides`` replace them; an explicit config is used as given.
 RL_DEFAULTS: dict[str, Any] = {"action_scale": "normalized", "u_max": RL_U_MAX}
 
+#: The defaults of ``platoon_env/platoon-v1`` and of :func:`parallel_env_v1` /
+#: :func:`env_v1` without a config: :data:`RL_DEFAULTS` with the recipes' action bound
+#: and the per-vehicle reward unit.
+RL_DEFAULTS_V1: dict[str, Any] = {
+    "action_scale": "normalized", "u_max": LEARNING_U_MAX,
+    "reward_scale": REWARD_SCALE_PER_VEHICLE_V1,
+}
+
 
 def parallel_env(
     config: PlatoonConfig | None = None,
@@ -468,6 +488,33 @@ def env(
     """The AEC form of :func:`parallel_env` (same defaults), via PettingZoo's standard
     ``parallel_to_aec`` conversion, with each action checked when it is given."""
     par = parallel_env(config, render_mode=render_mode, max_cycles=max_cycles, **overrides)
+    return OrderEnforcingWrapper(_CheckedParallelToAEC(par))
+
+
+def parallel_env_v1(
+    config: PlatoonConfig | None = None,
+    render_mode: str | None = None,
+    max_cycles: int | None = None,
+    **overrides: Any,
+) -> PlatoonParallelEnv:
+    """The ParallelEnv of ``platoon_env/platoon-v1``: :func:`parallel_env` with
+    :data:`RL_DEFAULTS_V1` when no config is given (actions in [-1, 1], u = 3 m/s^2 a,
+    rewards in units of :data:`REWARD_SCALE_PER_VEHICLE_V1`; ``info["pi"]`` unscaled)."""
+    if config is None:
+        overrides = {**RL_DEFAULTS_V1, **overrides}
+    return PlatoonParallelEnv(config, render_mode=render_mode, max_cycles=max_cycles,
+                              **overrides)
+
+
+def env_v1(
+    config: PlatoonConfig | None = None,
+    render_mode: str | None = None,
+    max_cycles: int | None = None,
+    **overrides: Any,
+) -> AECEnv[AgentID, NDArray[np.float32], NDArray[np.float32]]:
+    """The AEC form of :func:`parallel_env_v1` (``platoon_env/platoon-v1``, aec)."""
+    par = parallel_env_v1(config, render_mode=render_mode, max_cycles=max_cycles,
+                          **overrides)
     return OrderEnforcingWrapper(_CheckedParallelToAEC(par))
 
 

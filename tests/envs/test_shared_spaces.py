@@ -79,10 +79,16 @@ def test_spaces_are_equal_distinct_and_pickle(name: str) -> None:
     assert again[agents[-1]] == spaces[agents[0]]
 
 
-@pytest.mark.parametrize("gid", ["platoon_env:Platoon-v0", "platoon_env:PlatoonPaper-v0"])
+@pytest.mark.parametrize("gid", ["platoon_env:Platoon-v0", "platoon_env:PlatoonPaper-v0",
+                                 "platoon_env:Platoon-v1", "platoon_env:PlatoonPaper-v1"])
 def test_gym_make_warns_nothing(gid: str) -> None:
+    """No space warning; a -v0 id only warns that it is out of date (Gymnasium's own
+    DeprecationWarning: a newer version is registered)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        if gid.endswith("-v0"):
+            warnings.filterwarnings("ignore", ".*The environment .* is out of date",
+                                    DeprecationWarning)
         env = gym.make(gid)
         env.reset(seed=0)
         env.step(env.action_space.sample())
