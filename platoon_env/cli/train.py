@@ -278,7 +278,7 @@ def validate_train(args: argparse.Namespace) -> tuple[Any, Path, Path | None, in
             error: the files exist but are broken).
     """
     from platoon_env.core.files import check_output_dir
-    from platoon_env.rl.training import checkpoint_timesteps, resume_point
+    from platoon_env.rl.checkpoints import checkpoint_timesteps, resume_point
 
     tc = config_from_args(args)
     out = out_of(args)
@@ -298,7 +298,8 @@ def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
     """Handler of :func:`add_train_arguments` (Ctrl-C: ``SystemExit(130)`` after one
     line on stderr; SIGTERM: ``SystemExit(143)``). A run that already holds
     ``--steps`` timesteps says so and exits 0 without training."""
-    from platoon_env.rl.training import CheckpointError, TrainingTerminated, train
+    from platoon_env.rl.checkpoints import CheckpointError, TrainingTerminated
+    from platoon_env.rl.training import train
 
     try:
         tc, out, bundle, done = getattr(args, "validated", None) or validate_train(args)

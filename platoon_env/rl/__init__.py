@@ -6,6 +6,8 @@ without torch.
 
 * :func:`train` / :class:`TrainConfig` (:mod:`platoon_env.rl.training`): PPO, SAC or TD3,
   one actor shared by every follower, on :class:`platoon_env.rl.vec_env.PlatoonSB3VecEnv`.
+* :func:`latest_checkpoint` (:mod:`platoon_env.rl.checkpoints`): a run directory's newest
+  resumable state; the module verifies bundles against their manifests and resumes.
 * :func:`load_policy` / :class:`SB3Policy` (:mod:`platoon_env.rl.sb3_policy`): a saved agent
   as a joint policy with the baselines' interface (``reset(env)``, ``act(obs)``).
 * :class:`BestResponseEnv` / :func:`train_best_response`
@@ -30,7 +32,7 @@ _EXPORTS = {
     "evaluate_batched": "platoon_env.rl.training",
     "make_training_env": "platoon_env.rl.training",
     "make_algorithm": "platoon_env.rl.training",
-    "latest_checkpoint": "platoon_env.rl.training",
+    "latest_checkpoint": "platoon_env.rl.checkpoints",
     "AgentSpec": "platoon_env.rl.agent_spec",
     "AgentIO": "platoon_env.rl.agent_spec",
     "LQLawPolicy": "platoon_env.rl.laws",

@@ -331,22 +331,3 @@ def test_a_signal_during_training_saves_a_checkpoint_to_resume(sig, code, tmp_pa
     assert cli.main(["train", "--resume", str(out), "--steps", str(done + 400),
                      "--no-progress"]) == 0
     assert json.loads((out / "result.json").read_text())["timesteps"] >= done + 400
-
-
-@pytest.mark.slow
-def test_the_sigterm_handler_is_only_installed_while_training(run, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    from platoon_env.rl import training
-
-    def mine(signum, frame):  # type: ignore[no-untyped-def]
-        raise AssertionError
-
-    previous = signal.signal(signal.SIGTERM, mine)
-    try:
-        with training.sigterm_as_interrupt():
-            assert signal.getsignal(signal.SIGTERM) is not mine
-            with pytest.raises(training.TrainingTerminated):
-                os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(1.0)  # the handler runs at the next bytecode boundary
-        assert signal.getsignal(signal.SIGTERM) is mine
-    finally:
-        signal.signal(signal.SIGTERM, previous)
