@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("baselines")
 
-from platoon_env import make_config  # noqa: E402
+from platoon_env import PlatoonConfig, make_config  # noqa: E402
 from platoon_env.analysis.rollout import rollout, rollout_batch  # noqa: E402
 from platoon_env.rl import (  # noqa: E402
     LQLawPolicy,
@@ -35,7 +35,8 @@ def test_shipped_agent_bundle() -> None:
     assert meta["command"].startswith("platoon-env train")
     tc = TrainConfig.from_dict(meta["train_config"])
     assert tc.scenario == "paper_random" and tc.residual == "lq_hold"
-    assert meta["scenario_config"] == make_config("paper_random").to_dict()
+    # the record rebuilds the same config (fields added since keep their defaults)
+    assert PlatoonConfig(**meta["scenario_config"]) == make_config("paper_random")
     assert meta["agent"] == tc.agent_spec().to_dict()
     pol = load_policy()
     assert pol.agent == tc.agent_spec()
