@@ -1,0 +1,674 @@
+"""A PureJaxRL-style PPO for the platoon game: the whole training loop in one ``jax.jit``.
+
+Parameter-shared IPPO: one actor and one critic, both on the agent's own observation,
+drive every follower of every platoon (as the SB3 recipe's 128 sub-envs share one
+model, :mod:`platoon_env.rl.training`). :func:`train` compiles one program: a
+``lax.scan`` over updates, each a ``lax.scan`` over ``rollout_len`` env steps of
+``num_envs`` platoons under ``vmap``, GAE, then ``n_epochs`` passes of minibatch
+Adam steps (optax, gradient clipping, linear learning-rate decay), and every
+``eval_every`` updates a deterministic evaluation on held-out starts (mean per-vehicle
+J_i against ``nash_discrete``'s on the same starts), which keeps the best actor.
+
+Two variants (:data:`VARIANTS`):
+
+* ``"structured"``: the SB3 recipe's structure. The actor's action a in [-1, 1] is a
+  residual on the ``lq_hold`` law computed from the agent's own observation,
+  u = clip(lq_hold(o) + residual_scale a, +-bound) (:class:`platoon_env.rl.agent_spec.AgentIO`),
+  and the terminal-mode reward gets the LQ cost-to-go potential of
+  :mod:`platoon_env.rl.shaping`, r' = r + Phi(s') - Phi(s) (Phi = 0 at the end).
+* ``"plain"``: no law and no shaping, u = bound a, the env's terminal-mode reward.
+
+The law and the potential are :mod:`platoon_env.rl.laws`' tables
+(:class:`~platoon_env.rl.laws.LQTables`) evaluated in ``jax.numpy``
+(:func:`lq_hold_inputs`, :func:`lq_potential`); a parity test holds them to the numpy
+functions. Observations go through a fixed normaliser (mean and variance of the
+initial policy's observations, measured once at the start of the run), the one the
+numpy agent applies (``obs_norm`` of the bundle JSON).
+
+:func:`export` writes the best (or final) actor in the numpy-inference format of
+:mod:`platoon_env.rl.numpy_actor` (``<stem>.npz``, no zip beside it), so that
+``platoon_env.rl.numpy_actor.load_agent(path)`` and
+``platoon_env.zoo.make_policy(path, config)`` run it in the numpy env.
+
+Example:
+    >>> from platoon_env.jax.ppo import PPOConfig, train, export
+    >>> out = train(PPOConfig(total_timesteps=200_000))       # doctest: +SKIP
+    >>> export(out, "runs/jax/agent.npz")                      # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from platoon_env.core import sim
+from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.scenarios import make_config
+from platoon_env.jax import imperfect as jinfo
+from platoon_env.jax.env import EnvState, PlatoonJaxEnv, make_env
+from platoon_env.jax.episodes import rollout
+
+__all__ = [
+    "VARIANTS",
+    "PPOConfig",
+    "TrainOutput",
+    "actor_actions",
+    "export",
+    "lq_hold_inputs",
+    "lq_potential",
+    "law_tables",
+    "train",
+]
+
+Array = jax.Array
+Params = dict[str, Any]
+
+VARIANTS = ("structured", "plain")
+
+#: Held-out seeds of the evaluation during training (the SB3 recipe's,
+#: :data:`platoon_env.rl.training.DEFAULT_EVAL_SEEDS`).
+EVAL_SEEDS = tuple(range(20_000, 20_020))
+
+_TTG = sim.OBS_FIELDS.index("time_to_go")
+_PRED = sim.OBS_FIELDS.index("pred_gap_error")
+_U_PREV = sim.OBS_FIELDS.index("predecessor_input")
+_OBS_CLIP = 10.0
+_OBS_EPS = 1e-8
+#: floor of a measured observation variance (a field constant over the first rollout)
+_MIN_VAR = 1e-6
+
+
+@dataclass
+class PPOConfig:
+    """Everything that defines a JAX training run (saved in the run record).
+
+    Attributes:
+        variant: ``"structured"`` or ``"plain"`` (:data:`VARIANTS`).
+        scenario, scenario_overrides: the game (:func:`platoon_env.core.scenarios.make_config`).
+        total_timesteps: agent timesteps, one per follower and env step (SB3's count).
+        num_envs: platoons stepped together (samples per env step: num_envs * N).
+        rollout_len: env steps per update (default: one episode, K).
+        n_epochs, n_minibatches: passes over each rollout and minibatches per pass.
+        learning_rate: Adam's, decayed linearly to 0 (``lr_schedule="linear"``).
+        gamma, gae_lambda, clip_eps, vf_coef, ent_coef, max_grad_norm: PPO's.
+        hidden: the MLP's hidden sizes (tanh), actor and critic alike.
+        log_std_init: the Gaussian's initial log standard deviation (a learned vector).
+        action_bound, residual_scale: the agent's (:class:`platoon_env.rl.agent_spec.AgentSpec`).
+        eval_every: updates between evaluations (0: only at the start and the end).
+        eval_seeds: numpy-env seeds whose starts the evaluation runs from.
+        seed: the run's key, ``jax.random.key(seed, impl="unsafe_rbg")``.
+    """
+
+    variant: str = "structured"
+    scenario: str = "paper_random"
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    total_timesteps: int = 2_000_000
+    num_envs: int = 32
+    rollout_len: int | None = None
+    n_epochs: int = 4
+    n_minibatches: int = 4
+    learning_rate: float = 3e-4
+    lr_schedule: str = "linear"
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    hidden: tuple[int, ...] = (64, 64)
+    log_std_init: float = -2.5
+    action_bound: float = 3.0
+    residual_scale: float = 0.5
+    eval_every: int = 10
+    eval_seeds: Sequence[int] = EVAL_SEEDS
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.lr_schedule not in ("linear", "constant"):
+            raise ValueError(f"lr_schedule must be 'linear' or 'constant', got "
+                             f"{self.lr_schedule!r}")
+        for name in ("total_timesteps", "num_envs", "n_epochs", "n_minibatches"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.rollout_len is not None and int(self.rollout_len) < 1:
+            raise ValueError(f"rollout_len must be >= 1, got {self.rollout_len!r}")
+        if int(self.eval_every) < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every!r}")
+        if not float(self.action_bound) > 0 or not float(self.residual_scale) > 0:
+            raise ValueError("action_bound and residual_scale must be > 0")
+        self.hidden = tuple(int(h) for h in self.hidden)
+        self.eval_seeds = [int(s) for s in self.eval_seeds]
+        if not self.eval_seeds:
+            raise ValueError("eval_seeds must not be empty")
+        samples = self.num_envs * self.scenario_config().n_followers * self.steps_per_update
+        if samples % self.n_minibatches:
+            raise ValueError(f"n_minibatches ({self.n_minibatches}) must divide the "
+                             f"samples of an update ({samples})")
+
+    def scenario_config(self) -> PlatoonConfig:
+        """The scenario as evaluated (unmodified preset + overrides)."""
+        return make_config(self.scenario, **self.scenario_overrides)
+
+    def bound(self) -> float:
+        return float(min(self.action_bound, self.scenario_config().u_max))
+
+    def training_config(self) -> PlatoonConfig:
+        """The scenario as trained on: actions normalised to the agent's bound,
+        terminal-mode rewards (the recipe's :meth:`TrainConfig.training_config`)."""
+        return self.scenario_config().replace(action_scale="normalized", u_max=self.bound(),
+                                              reward_mode="terminal")
+
+    @property
+    def residual(self) -> str | None:
+        return "lq_hold" if self.variant == "structured" else None
+
+    @property
+    def steps_per_update(self) -> int:
+        return int(self.rollout_len or self.scenario_config().n_steps)
+
+    @property
+    def timesteps_per_update(self) -> int:
+        return self.num_envs * self.scenario_config().n_followers * self.steps_per_update
+
+    @property
+    def n_updates(self) -> int:
+        return max(1, math.ceil(self.total_timesteps / self.timesteps_per_update))
+
+    def agent_spec(self) -> Any:
+        from platoon_env.rl.agent_spec import AgentSpec
+
+        return AgentSpec(self.bound(), "plain", self.residual, float(self.residual_scale),
+                         self.scenario_config().topology)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        d["eval_seeds"] = list(self.eval_seeds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PPOConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown settings {sorted(unknown)}; known: {sorted(names)}")
+        return cls(**dict(d))
+
+
+# ---------------------------------------------------------------------- the law in JAX
+class LawTables(NamedTuple):
+    """:class:`platoon_env.rl.laws.LQTables` as float32 JAX arrays."""
+
+    G: Array  # (N, K, 3)
+    M: Array  # (N, K+1, 3, 3)
+    H: Array  # (N, K+1, 3)
+    dt: Array  # ()
+
+
+def law_tables(config: PlatoonConfig) -> LawTables:
+    """The ``lq_hold`` law's and the LQ potential's tables of ``config``."""
+    from platoon_env.rl.laws import LQTables
+
+    t = LQTables(config)
+    f32 = jnp.float32
+    return LawTables(jnp.asarray(t.G, f32), jnp.asarray(t.M, f32), jnp.asarray(t.H, f32),
+                     jnp.asarray(t.dt, f32))
+
+
+def _hold_prediction(tables: LawTables, obs: Array) -> tuple[Array, Array, Array]:
+    """(y', k, v) for obs (..., N, D): yhat + H_{i-1}(k) u_{i-1}(k-1) (..., N, 3),
+    the step index (..., N) and the vehicle index (N,)."""
+    K = tables.G.shape[1]
+    n = obs.shape[-2]
+    k = jnp.clip(jnp.rint((1.0 - obs[..., _TTG]) * K), 0, K).astype(jnp.int32)
+    v = jnp.arange(n)
+    y = obs[..., _PRED:_PRED + 3] + obs[..., _U_PREV, None] * tables.H[v, k]
+    return y, k, v
+
+
+def lq_hold_inputs(tables: LawTables, obs: Array) -> Array:
+    """The ``lq_hold`` law (:func:`platoon_env.rl.laws.lq_hold_inputs`): inputs (..., N)
+    [m/s^2] for env observations (..., N, D)."""
+    K = tables.G.shape[1]
+    y, k, v = _hold_prediction(tables, obs)
+    My = jnp.einsum("...ij,...j->...i", tables.M[v, k], y)
+    u = jnp.einsum("...i,...i->...", tables.G[v, jnp.minimum(k, K - 1)], My) / tables.dt
+    return jnp.where(k >= K, 0.0, u)
+
+
+def lq_potential(tables: LawTables, obs: Array) -> Array:
+    """The LQ potential Phi (:class:`platoon_env.rl.shaping.LQPotential`) (..., N) of
+    env observations (..., N, D); 0 at the episode's end."""
+    K = tables.G.shape[1]
+    y, k, v = _hold_prediction(tables, obs)
+    phi = -jnp.einsum("...i,...ij,...j->...", y, tables.M[v, k], y)
+    return jnp.where(k >= K, 0.0, phi)
+
+
+# ---------------------------------------------------------------------- networks
+def _init_mlp(key: Array, sizes: Sequence[int], out_gain: float) -> list[dict[str, Array]]:
+    layers = []
+    keys = jax.random.split(key, len(sizes) - 1)
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        gain = out_gain if i == len(sizes) - 2 else math.sqrt(2.0)
+        w = jax.nn.initializers.orthogonal(gain)(keys[i], (a, b), jnp.float32)
+        layers.append({"w": w, "b": jnp.zeros(b, jnp.float32)})
+    return layers
+
+
+def _mlp(layers: Sequence[Mapping[str, Array]], x: Array) -> Array:
+    for i, layer in enumerate(layers):
+        x = x @ layer["w"] + layer["b"]
+        if i < len(layers) - 1:
+            x = jnp.tanh(x)
+    return x
+
+
+def init_params(key: Array, obs_dim: int, hidden: Sequence[int], log_std_init: float
+                ) -> Params:
+    """Actor (mean, log std) and critic, SB3's initialisation (orthogonal, gains sqrt 2,
+    0.01 for the action, 1 for the value)."""
+    ka, kc = jax.random.split(key)
+    return {
+        "actor": _init_mlp(ka, [obs_dim, *hidden, 1], 0.01),
+        "log_std": jnp.full((1,), log_std_init, jnp.float32),
+        "critic": _init_mlp(kc, [obs_dim, *hidden, 1], 1.0),
+    }
+
+
+class ObsNorm(NamedTuple):
+    """A fixed observation normaliser, clip((o - mean) / sqrt(var + eps), +-10), as
+    :class:`platoon_env.rl.sb3_policy.ObsNormalizer`."""
+
+    mean: Array  # (D,)
+    var: Array  # (D,)
+
+    def __call__(self, obs: Array) -> Array:
+        z = (obs - self.mean) / jnp.sqrt(self.var + _OBS_EPS)
+        return jnp.clip(z, -_OBS_CLIP, _OBS_CLIP)
+
+
+def actor_actions(params: Params, norm: ObsNorm, obs: Array) -> Array:
+    """The deterministic actions a in [-1, 1] (...,) for env observations (..., D)."""
+    return jnp.clip(_mlp(params["actor"], norm(obs))[..., 0], -1.0, 1.0)
+
+
+class _Agent:
+    """The variant's action convention and reward on one platoon's observations (N, D)."""
+
+    def __init__(self, pc: PPOConfig, tables: LawTables) -> None:
+        self.structured = pc.variant == "structured"
+        self.bound = pc.bound()
+        self.scale = float(pc.residual_scale)
+        self.tables = tables
+
+    def inputs(self, obs: Array, a: Array) -> Array:
+        """Physical inputs (..., N) [m/s^2] for obs (..., N, D) and actions (..., N)."""
+        a = jnp.clip(a, -1.0, 1.0)
+        if not self.structured:
+            return self.bound * a
+        u = lq_hold_inputs(self.tables, obs) + self.scale * a
+        return jnp.clip(u, -self.bound, self.bound)
+
+    def potential(self, obs: Array) -> Array:
+        if not self.structured:
+            return jnp.zeros(obs.shape[:-1], obs.dtype)
+        return lq_potential(self.tables, obs)
+
+
+# ---------------------------------------------------------------------- training
+class Transition(NamedTuple):
+    obs: Array  # (T, E, N, D) env observations
+    action: Array  # (T, E, N) the sampled (unclipped) actions
+    reward: Array  # (T, E, N) shaped (not scaled)
+    done: Array  # (T, E) the step ended the episode
+
+
+class TrainOutput(NamedTuple):
+    """What :func:`train` returns (numpy arrays; ``history`` one row per evaluation)."""
+
+    config: PPOConfig
+    params: Params  # the final parameters
+    best_params: Params  # the best actor of the evaluations
+    obs_norm: ObsNorm  # the final normaliser
+    best_norm: ObsNorm  # the best actor's
+    history: list[dict[str, Any]]  # timesteps, wall_s, J_mean, gap
+    losses: np.ndarray  # (U, 3) per update: policy loss, value loss, mean rollout return
+    nash_J: float  # nash_discrete's mean per-vehicle J on the eval starts
+    seconds: float  # wall time of the whole run, compile included
+
+
+def nash_tables(config: PlatoonConfig, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Starts (P, N+1, 3) of the numpy env's ``seeds`` and ``nash_discrete``'s input
+    tables (P, K, N+1) [m/s^2] from them (its ``predicted_inputs``, the plan it sends).
+    :func:`platoon_env.jax.episodes.baseline_tables` without its import of SB3."""
+    from baselines import make_baseline
+    from platoon_env.envs.parallel import PlatoonParallelEnv
+
+    policy: Any = make_baseline("nash_discrete", config)
+    env = PlatoonParallelEnv(config)
+    x0s: list[np.ndarray] = []
+    us: list[np.ndarray] = []
+    for s in seeds:
+        env.reset(seed=int(s))
+        policy.reset(env)
+        x0s.append(env.sim_state.x[0].copy())
+        us.append(np.asarray(policy.predicted_inputs(), dtype=np.float64))
+    return np.stack(x0s), np.stack(us)
+
+
+def _key(seed: int) -> Array:
+    # RngBitGenerator keys: a deterministic stream that compiles in a fraction of
+    # threefry's time on CPU (the training program draws in many places)
+    return jax.random.key(seed, impl="unsafe_rbg")
+
+
+def _eval_setup(pc: PPOConfig) -> tuple[PlatoonJaxEnv, Array, float]:
+    """The evaluation env (the scenario as evaluated), the starts of the eval seeds
+    and nash_discrete's mean per-vehicle J on them (its table rollout in JAX)."""
+    cfg = pc.scenario_config()
+    env = make_env(cfg)
+    x0, u = nash_tables(cfg, pc.eval_seeds)
+    keys = jax.random.split(_key(0), len(pc.eval_seeds))
+    ref = rollout(env, jnp.asarray(u), keys, initial_states=jnp.asarray(x0))
+    return env, jnp.asarray(x0, env.dtype), float(np.mean(np.asarray(ref.pi)))
+
+
+def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None = None
+               ) -> tuple[Callable[[Array], dict[str, Any]], float]:
+    """The jittable training function ``key -> outputs`` of a run and nash_discrete's
+    reference J; :func:`train` jits and runs it. ``progress`` is called (from inside
+    the program, ``jax.debug.callback``) with each evaluation's row."""
+    cfg = pc.training_config()
+    env = make_env(cfg)
+    static = env.static
+    n = static.n_followers
+    E, T = int(pc.num_envs), pc.steps_per_update
+    U = pc.n_updates
+    tables = law_tables(cfg)
+    agent = _Agent(pc, tables)
+    D = int(env.static.obs_dim)
+    eval_env, eval_x0, nash_J = _eval_setup(pc)
+    eval_scale = float(eval_env.static.action_scale)
+    eval_keys = jax.random.split(_key(1), len(pc.eval_seeds))
+    samples = E * n * T
+    mb = samples // pc.n_minibatches
+
+    def eval_policy(p: tuple[Params, ObsNorm], obs: Array) -> Array:
+        return agent.inputs(obs, actor_actions(p[0], p[1], obs)) / eval_scale
+
+    dtype = env.dtype
+
+    def lr(count: Array) -> Array:
+        steps_per_update = pc.n_epochs * pc.n_minibatches
+        if pc.lr_schedule == "constant":
+            return jnp.asarray(pc.learning_rate)
+        frac = 1.0 - (count // steps_per_update) / U
+        return pc.learning_rate * frac
+
+    tx = optax.chain(optax.clip_by_global_norm(pc.max_grad_norm),
+                     optax.adam(learning_rate=lr, eps=1e-5))
+
+    def reset_one(key: Array) -> EnvState:
+        return env.reset(key)[1]
+
+    def env_step(st: EnvState, obs: Array, a: Array, key: Array, st_re: EnvState
+                 ) -> tuple[EnvState, Array, Array, Array]:
+        """One platoon: (next state, next obs, shaped reward (N,), done); at the end of
+        an episode the next state is ``st_re``."""
+        u = agent.inputs(obs, a)
+        draws = jinfo.key_draws(static, key, dtype)
+        new, r = env.transition(st, u / static.action_scale, draws)
+        obs_new = env.observations_of(new)
+        phi_new = jnp.where(new.done, 0.0, agent.potential(obs_new))
+        r = r.astype(jnp.float32) + phi_new - agent.potential(obs)
+        done = new.done
+        new = jax.tree.map(lambda a_, b_: jnp.where(done, a_, b_), st_re, new)
+        return new, jnp.where(done, env.observations_of(st_re), obs_new), r, done
+
+    def rollout_phase(params: Params, norm: ObsNorm, st: EnvState, key: Array
+                      ) -> tuple[EnvState, Array, Transition]:
+        """T steps of the E platoons. Platoons whose episode has ended start from one
+        start drawn for this rollout; one that ends twice within a rollout (only with
+        rollout_len > K or terminate_on_collision) restarts from the same start."""
+        k_re, key = jax.random.split(key)
+        re = jax.vmap(reset_one)(jax.random.split(k_re, 2 * E))
+        fresh = jax.tree.map(lambda x: x[:E], re)
+        st_re = jax.tree.map(lambda x: x[E:], re)
+        st = jax.tree.map(lambda a_, b_: jnp.where(
+            st.done.reshape((E,) + (1,) * (a_.ndim - 1)), a_, b_), fresh, st)
+        obs = jax.vmap(env.observations_of)(st)
+
+        def body(c: tuple[EnvState, Array, Array], _: Any
+                 ) -> tuple[tuple[EnvState, Array, Array], Transition]:
+            st, obs, key = c
+            key, k_a, k_e = jax.random.split(key, 3)
+            mean = _mlp(params["actor"], norm(obs))[..., 0]
+            a = mean + jnp.exp(params["log_std"][0]) * jax.random.normal(k_a, mean.shape)
+            st2, obs2, r, done = jax.vmap(env_step)(st, obs, a, jax.random.split(k_e, E),
+                                                    st_re)
+            return (st2, obs2, key), Transition(obs, a, r, done)
+
+        (st, obs, _), traj = jax.lax.scan(body, (st, obs, key), None, length=T)
+        return st, obs, traj
+
+    def gae(reward: Array, value: Array, done: Array, last_value: Array
+            ) -> tuple[Array, Array]:
+        def body(c: tuple[Array, Array], t: tuple[Array, Array, Array]
+                 ) -> tuple[tuple[Array, Array], Array]:
+            adv, next_v = c
+            r, v, d = t
+            nd = 1.0 - d[:, None].astype(jnp.float32)
+            delta = r + pc.gamma * next_v * nd - v
+            adv = delta + pc.gamma * pc.gae_lambda * nd * adv
+            return (adv, v), adv
+
+        _, adv = jax.lax.scan(body, (jnp.zeros_like(last_value), last_value),
+                              (reward, value, done), reverse=True)
+        return adv, adv + value
+
+    def loss_fn(params: Params, batch: tuple[Array, ...]) -> tuple[Array, tuple[Array, Array]]:
+        z, a, logp_old, adv, ret = batch
+        mean, log_std = _mlp(params["actor"], z)[..., 0], params["log_std"][0]
+        logp = _log_prob(a, mean, log_std)
+        ratio = jnp.exp(logp - logp_old)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - pc.clip_eps, 1 + pc.clip_eps) * adv)
+        vf = jnp.mean((ret - _mlp(params["critic"], z)[..., 0]) ** 2)
+        entropy = log_std + 0.5 * math.log(2 * math.pi * math.e)
+        total = pg.mean() + pc.vf_coef * vf - pc.ent_coef * entropy
+        return total, (pg.mean(), vf)
+
+    def evaluate(params: Params, norm: ObsNorm) -> Array:
+        res = rollout(eval_env, eval_policy, eval_keys, policy_params=(params, norm),
+                      initial_states=eval_x0)
+        return jnp.mean(res.pi)
+
+    def report(i: Array, J: Array, evaluated: Array) -> None:
+        if progress is not None and bool(evaluated):
+            progress({"timesteps": int(i) * pc.timesteps_per_update,
+                      "J_mean": float(J), "gap": float(J) / nash_J - 1.0})
+
+    def returns_std(reward: Array, done: Array) -> Array:
+        def disc(c: Array, t: tuple[Array, Array]) -> tuple[Array, Array]:
+            r, d = t
+            c = r + pc.gamma * c * (1.0 - d[:, None].astype(jnp.float32))
+            return c, c
+
+        _, G = jax.lax.scan(disc, jnp.zeros((E, n)), (reward, done), reverse=True)
+        return jnp.maximum(G.std(), 1e-6)
+
+    def train_update(c: Carry, i: Array) -> tuple[Carry, Array]:
+        params, opt, norm, st, key, scale = c[:6]
+        key, k_roll, k_perm = jax.random.split(key, 3)
+        st, obs_last, traj = rollout_phase(params, norm, st, k_roll)
+        # The observation normaliser and the reward scale are measured on the first
+        # rollout, which the initial normaliser (variance 1e12: the actor sees zeros)
+        # makes the law's alone (or zero inputs), plus the exploration noise; then they
+        # stay fixed, so the critic's targets and the actor's inputs keep their meaning.
+        # Log-probabilities and values are recomputed under the measured normaliser.
+        first = i == 0
+        o = traj.obs.reshape(samples, D)
+        measured = ObsNorm(o.mean(axis=0), jnp.maximum(o.var(axis=0), _MIN_VAR))
+        norm = jax.tree.map(lambda m, n_: jnp.where(first, m, n_), measured, norm)
+        scale = jnp.where(first, 1.0 / returns_std(traj.reward, traj.done), scale)
+        z = norm(traj.obs)
+        mean = _mlp(params["actor"], z)[..., 0]
+        logp = _log_prob(traj.action, mean, params["log_std"][0])
+        value = _mlp(params["critic"], z)[..., 0]
+        last_v = _mlp(params["critic"], norm(obs_last))[..., 0]
+        adv, ret = gae(traj.reward * scale, value, traj.done, last_v)
+        flat = (z.reshape(samples, D), traj.action.reshape(samples),
+                logp.reshape(samples), adv.reshape(samples), ret.reshape(samples))
+
+        def epoch(c: tuple[Params, Any], k: Array) -> tuple[tuple[Params, Any], Array]:
+            perm = jax.random.permutation(k, samples)
+            batches = jax.tree.map(
+                lambda x: x[perm].reshape(pc.n_minibatches, mb, *x.shape[1:]), flat)
+
+            def step(c: tuple[Params, Any], b: tuple[Array, ...]
+                     ) -> tuple[tuple[Params, Any], Array]:
+                params, opt = c
+                (_, (pg, vf)), g = jax.value_and_grad(loss_fn, has_aux=True)(params, b)
+                upd, opt = tx.update(g, opt, params)
+                return (optax.apply_updates(params, upd), opt), jnp.stack([pg, vf])
+
+            c, l_ = jax.lax.scan(step, c, batches)
+            return c, l_.mean(axis=0)
+
+        (params, opt), l_ = jax.lax.scan(epoch, (params, opt),
+                                         jax.random.split(k_perm, pc.n_epochs))
+        ep_ret = traj.reward.sum(axis=0).mean()  # the mean shaped return of a rollout
+        return (params, opt, norm, st, key, scale, *c[6:]), jnp.concatenate(
+            [l_.mean(axis=0), ep_ret[None]])
+
+    def train_fn(key: Array) -> dict[str, Any]:
+        k_init, key = jax.random.split(key)
+        params = init_params(k_init, D, pc.hidden, pc.log_std_init)
+        opt = tx.init(params)
+        norm = ObsNorm(jnp.zeros(D, jnp.float32), jnp.full(D, 1e12, jnp.float32))
+        # a finished episode: the first rollout starts every platoon afresh
+        st = jax.vmap(lambda _: env.reset_to(env.params.x0)._replace(
+            done=jnp.asarray(True)))(jnp.arange(E))
+        every = pc.eval_every if pc.eval_every > 0 else U
+
+        def it(c: Carry, i: Array) -> tuple[Carry, tuple[Array, Array]]:
+            params, norm, best, best_norm, best_J = c[0], c[2], c[6], c[7], c[8]
+            evaluated = (i % every == 0) | (i == U)
+            J = jax.lax.cond(evaluated, lambda: evaluate(params, norm),
+                             lambda: jnp.asarray(jnp.inf, jnp.float32))
+            if progress is not None:
+                jax.debug.callback(report, i, J, evaluated, ordered=True)
+            better = J < best_J
+            best = jax.tree.map(lambda b, p: jnp.where(better, p, b), best, params)
+            best_norm = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_norm, norm)
+            c = (*c[:6], best, best_norm, jnp.minimum(J, best_J))
+            c, losses = jax.lax.cond(i < U, lambda: train_update(c, i),
+                                     lambda: (c, jnp.zeros(3, jnp.float32)))
+            return c, (losses, J)
+
+        init: Carry = (params, opt, norm, st, key, jnp.asarray(1.0, jnp.float32),
+                       params, norm, jnp.asarray(jnp.inf, jnp.float32))
+        scanned: Any = jax.lax.scan(it, init, jnp.arange(U + 1))
+        c, (losses, Js) = scanned
+        return {"params": c[0], "best_params": c[6], "best_norm": c[7], "norm": c[2],
+                "best_J": c[8], "Js": Js, "losses": losses[:-1]}
+
+    return train_fn, nash_J
+
+
+Carry = tuple[Any, ...]
+
+
+def _log_prob(a: Array, mean: Array, log_std: Array) -> Array:
+    return (-0.5 * ((a - mean) / jnp.exp(log_std)) ** 2 - log_std
+            - 0.5 * math.log(2 * math.pi))
+
+
+def train(pc: PPOConfig | None = None, progress: Callable[[dict[str, Any]], None] | None = None
+          ) -> TrainOutput:
+    """Run a training: one compiled program (module docstring).
+
+    Args:
+        pc: the run's settings (default :class:`PPOConfig`()).
+        progress: called with each evaluation's row (``timesteps``, ``wall_s`` since
+            this call, compile included, ``J_mean``, ``gap`` to nash_discrete), as it
+            happens.
+    """
+    pc = pc or PPOConfig()
+    t0 = time.perf_counter()
+
+    def stamp(row: dict[str, Any]) -> None:
+        row["wall_s"] = time.perf_counter() - t0
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+
+    rows: list[dict[str, Any]] = []
+    fn, nash_J = make_train(pc, stamp)
+    out = jax.jit(fn)(_key(pc.seed))
+    out = jax.tree.map(np.asarray, out)
+    seconds = time.perf_counter() - t0
+    return TrainOutput(pc, out["params"], out["best_params"], ObsNorm(*out["norm"]),
+                       ObsNorm(*out["best_norm"]), rows, np.asarray(out["losses"]), nash_J,
+                       seconds)
+
+
+# ---------------------------------------------------------------------- export
+def export(out: TrainOutput, path: str | os.PathLike[str], *, best: bool = True,
+           extra: Mapping[str, Any] | None = None) -> Path:
+    """Write the actor (the best of the evaluations, or the final one) as a numpy
+    export ``<stem>.npz`` (:func:`platoon_env.rl.numpy_actor.write_export`), with the
+    bundle JSON a numpy agent needs (agent spec, observation normaliser, config)."""
+    from platoon_env.rl.numpy_actor import MLPActor, write_export
+
+    pc = out.config
+    params = out.best_params if best else out.params
+    norm = out.best_norm if best else out.obs_norm
+    layers = params["actor"]
+    acts = ["tanh"] * (len(layers) - 1) + ["identity"]
+    actor = MLPActor([np.asarray(lay["w"]).T for lay in layers],
+                     [np.asarray(lay["b"]) for lay in layers], acts,
+                     np.full(1, -1.0, np.float32), np.full(1, 1.0, np.float32))
+    p = Path(path)
+    if p.suffix != ".npz":
+        p = p.with_name(p.name + ".npz")
+    meta = {
+        "format_version": 2,
+        "algo": "PPO",
+        "trainer": "platoon_env.jax.ppo",
+        "name": p.stem,
+        "action_bound": pc.bound(),
+        "agent": pc.agent_spec().to_dict(),
+        "obs_norm": {"mean": np.asarray(norm.mean, np.float64).tolist(),
+                     "var": np.asarray(norm.var, np.float64).tolist(),
+                     "clip": _OBS_CLIP, "epsilon": _OBS_EPS},
+        "config": json.loads(json.dumps(pc.scenario_config().to_dict(), default=_jsonable)),
+        "train_config": pc.to_dict(),
+        **dict(extra or {}),
+    }
+    return write_export(p, actor, meta, source_sha256="",
+                        info={"exporter": "platoon_env.jax.ppo", "jax": jax.__version__,
+                              "weights": "best" if best else "final"})
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)

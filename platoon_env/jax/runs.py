@@ -1,0 +1,163 @@
+"""A JAX training run as ``platoon-env train --backend jax`` makes it: train
+(:func:`platoon_env.jax.ppo.train`), export the best actor to ``<out>/agent.npz`` (and
+the final one to ``<out>/final.npz``), evaluate the agent in the numpy env on held-out
+seeds against ``nash_discrete``, and write the run record ``<out>/run.json``.
+
+The default budget (:data:`DEFAULT_TIMESTEPS` agent timesteps of the structured
+variant) is the one ``docs/jax.md`` measures against the 2 % target.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from platoon_env.jax.ppo import PPOConfig, TrainOutput, export, nash_tables, train
+
+__all__ = ["DEFAULT_TIMESTEPS", "TEST_SEEDS", "config_from_options", "evaluate_numpy",
+           "run_training"]
+
+#: The default budget of ``platoon-env train --backend jax`` (agent timesteps).
+DEFAULT_TIMESTEPS = PPOConfig().total_timesteps
+
+#: Held-out seeds of the final numpy evaluation (those of ``platoon-env bench rl``),
+#: disjoint from the evaluation seeds that choose the best actor.
+TEST_SEEDS = tuple(range(10_000, 10_100))
+
+
+def evaluate_numpy(npz: str | os.PathLike[str], pc: PPOConfig,
+                   seeds: Sequence[int] = TEST_SEEDS) -> dict[str, Any]:
+    """The exported agent in the numpy env (:func:`platoon_env.rl.numpy_actor.load_agent`,
+    one batched rollout, :func:`platoon_env.analysis.rollout.rollout_batch`) and
+    ``nash_discrete``'s plans on the same seeds: mean per-vehicle J_i and the gap."""
+    from platoon_env.analysis.rollout import rollout_batch
+    from platoon_env.rl.numpy_actor import load_agent
+
+    cfg = pc.scenario_config()
+    agent = load_agent(npz, config=cfg)
+    res = rollout_batch(cfg, functools.partial(agent.inputs_batch, config=cfg), list(seeds))
+    J = res.pi
+    _, u = nash_tables(cfg, seeds)
+    K = cfg.n_steps
+    ttg = 7  # time_to_go, the step index k = (1 - ttg) K
+
+    def nash_inputs(obs: np.ndarray) -> np.ndarray:
+        k = np.clip(np.rint((1.0 - obs[:, 0, ttg].astype(float)) * K), 0, K - 1).astype(int)
+        return u[np.arange(len(k)), k, 1:]
+
+    J_nash = rollout_batch(cfg, nash_inputs, list(seeds)).pi
+    return {"seeds": f"{min(seeds)}:{max(seeds) + 1}" if list(seeds) == list(
+                range(min(seeds), max(seeds) + 1)) else list(seeds),
+            "J_mean": float(J.mean()), "J_nash": float(J_nash.mean()),
+            "gap": float(J.mean() / J_nash.mean() - 1.0),
+            "J_per_vehicle": J.mean(axis=0).tolist(),
+            "collision_rate": float(np.asarray(res.collided).any(axis=1).mean())}
+
+
+def _progress_line(row: dict[str, Any]) -> None:
+    print(f"step {row['timesteps']:>9,d}  wall {row['wall_s']:6.1f} s  "
+          f"J {row['J_mean']:.4f}  gap to nash_discrete {100 * row['gap']:+6.2f} %", flush=True)
+
+
+def run_training(pc: PPOConfig, out: str | os.PathLike[str], *, progress: bool = True,
+                 command: str | None = None, test_seeds: Sequence[int] = TEST_SEEDS
+                 ) -> dict[str, Any]:
+    """Train, export and evaluate (module docstring); returns the run record."""
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if progress:
+        print(f"JAX PPO ({pc.variant}) on {pc.scenario}: {pc.n_updates} updates of "
+              f"{pc.timesteps_per_update:,d} timesteps; evaluation on {len(pc.eval_seeds)} "
+              "held-out seeds (compile time included in the wall time)", flush=True)
+    t0 = time.perf_counter()
+    res: TrainOutput = train(pc, progress=_progress_line if progress else None)
+    agent = export(res, out_dir / "agent.npz", best=True)
+    export(res, out_dir / "final.npz", best=False)
+    train_s = time.perf_counter() - t0
+    ev = evaluate_numpy(agent, pc, test_seeds)
+    import jax
+
+    record = {
+        "backend": "jax",
+        "trainer": "platoon_env.jax.ppo",
+        "command": command,
+        "config": pc.to_dict(),
+        "agent": str(agent.name),
+        "final_agent": "final.npz",
+        "train_seconds": train_s,
+        "nash_J_eval_seeds": res.nash_J,
+        "history": res.history,
+        "numpy_evaluation": ev,
+        "versions": {"python": platform.python_version(), "jax": jax.__version__,
+                     "numpy": np.__version__},
+        "platform": sys.platform,
+    }
+    (out_dir / "run.json").write_text(json.dumps(record, indent=1))
+    if progress:
+        print(f"wrote {out_dir / 'agent.npz'} (best of the evaluations) and "
+              f"{out_dir / 'run.json'}; {train_s:.1f} s", flush=True)
+        print(f"numpy env, {len(list(test_seeds))} held-out seeds: J {ev['J_mean']:.4f}, "
+              f"nash_discrete {ev['J_nash']:.4f}, gap {100 * ev['gap']:+.2f} %", flush=True)
+    return record
+
+
+#: ``platoon-env train`` options that the JAX backend does not take.
+_SB3_ONLY = {"algo": "--algo", "observation": "--observation", "reward": "--reward",
+             "policy_kwargs": "--policy-kw", "checkpoint_freq": "--checkpoint-freq",
+             "torch_threads": "--threads", "resume": "--resume"}
+
+
+def config_from_options(opts: dict[str, Any]) -> PPOConfig:
+    """The :class:`PPOConfig` of ``platoon-env train --backend jax``'s options (the
+    argparse namespace as a dict; ``None``: not given). ``--residual none`` is the
+    plain variant, ``--platoons`` the platoons stepped together, ``--eval-freq``
+    timesteps are rounded to whole updates, ``--hp KEY=VALUE`` sets any PPOConfig field
+    and ``--config FILE`` reads a JSON object of them (a run's ``run.json`` ``config``).
+
+    Raises:
+        ValueError: an option of the SB3 backend only, or a bad value; the message
+            starts with the option's name.
+    """
+    for key, flag in _SB3_ONLY.items():
+        v = opts.get(key)
+        if v not in (None, [], False) and not (key == "algo" and v == "ppo"):
+            raise ValueError(f"argument {flag}: not available with --backend jax")
+    d: dict[str, Any] = {}
+    if opts.get("config") is not None:
+        loaded = json.loads(Path(opts["config"]).read_text(encoding="utf-8"))
+        d.update(loaded.get("config", loaded) if isinstance(loaded, dict) else {})
+    simple = {"scenario": "scenario", "total_timesteps": "total_timesteps", "seed": "seed",
+              "n_platoons": "num_envs", "action_bound": "action_bound",
+              "residual_scale": "residual_scale", "lr_schedule": "lr_schedule"}
+    for key, name in simple.items():
+        if opts.get(key) is not None:
+            d[name] = opts[key]
+    if opts.get("scenario_overrides"):
+        d["scenario_overrides"] = {**d.get("scenario_overrides", {}),
+                                   **dict(opts["scenario_overrides"])}
+    if opts.get("residual") is not None:
+        if opts["residual"] not in ("lq_hold", "none"):
+            raise ValueError(f"argument --residual: {opts['residual']!r} is not available with "
+                             "--backend jax (lq_hold: the structured variant, none: plain)")
+        d["variant"] = "structured" if opts["residual"] == "lq_hold" else "plain"
+    if opts.get("eval_seeds") is not None:
+        d["eval_seeds"] = list(opts["eval_seeds"])
+    for key, value in opts.get("hyperparams") or []:
+        d[key] = value
+    try:
+        pc = PPOConfig.from_dict(d)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"argument --hp/--set: {exc}") from None
+    if opts.get("eval_freq") is not None:
+        f = int(opts["eval_freq"])
+        pc.eval_every = 0 if f == 0 else max(1, round(f / pc.timesteps_per_update))
+    return pc
