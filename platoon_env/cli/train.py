@@ -86,6 +86,10 @@ def positive_float(text: str) -> float:
 
 def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The training options (defaults: the shipped settings)."""
+    p.add_argument("--backend", choices=("sb3", "jax"), default="sb3",
+                   help="sb3 (default): stable-baselines3 on the numpy env; jax: the "
+                        "jitted PPO of platoon_env.jax.ppo (extra jax), whole loop compiled, "
+                        "agent written as DIR/agent.npz + DIR/run.json (docs/jax.md)")
     p.add_argument("--algo", choices=("ppo", "sac", "td3"), default=None,
                    help="algorithm (default: ppo)")
     p.add_argument("--scenario", default=None,
@@ -278,6 +282,19 @@ def validate_train(args: argparse.Namespace) -> tuple[Any, Path, Path | None, in
             error: the files exist but are broken).
     """
     from platoon_env.core.files import check_output_dir
+
+    if getattr(args, "backend", "sb3") == "jax":
+        from platoon_env.jax.runs import config_from_options
+
+        try:
+            pc = config_from_options(vars(args))
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        out = Path(args.out) if args.out is not None else Path("runs/jax_ppo")
+        problem = check_output_dir(out)
+        if problem is not None:
+            raise UsageError(f"argument --out: {problem}")
+        return pc, out, None, 0
     from platoon_env.rl.checkpoints import checkpoint_timesteps, resume_point
 
     tc = config_from_args(args)
@@ -298,6 +315,17 @@ def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
     """Handler of :func:`add_train_arguments` (Ctrl-C: ``SystemExit(130)`` after one
     line on stderr; SIGTERM: ``SystemExit(143)``). A run that already holds
     ``--steps`` timesteps says so and exits 0 without training."""
+    if getattr(args, "backend", "sb3") == "jax":
+        from platoon_env.jax.runs import run_training
+
+        try:
+            pc, out, _, _ = getattr(args, "validated", None) or validate_train(args)
+        except UsageError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            raise SystemExit(EXIT_USAGE) from None
+        run_training(pc, out, progress=not args.no_progress,
+                     command=" ".join(shlex.quote(a) for a in [prog, *sys.argv[1:]]))
+        return 0
     from platoon_env.rl.checkpoints import CheckpointError, TrainingTerminated
     from platoon_env.rl.training import train
 
