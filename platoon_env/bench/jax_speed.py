@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from platoon_env.bench.machine import blas_build, cpu_model
-from platoon_env.bench.speed import Row, _int_list, _load_average, _table, header
+from platoon_env.bench.speed import Row, header, int_list, load_average, markdown_table
 from platoon_env.bench.timing import interleaved
 
 __all__ = ["JAX_BATCHES", "JAX_TARGETS", "add_jax_speed_arguments", "jax_installed",
@@ -194,7 +194,7 @@ def add_jax_speed_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentPars
     """Options of ``platoon-env bench jax``."""
     p.add_argument("--quick", action="store_true",
                    help="B = 1, 64, 4096 and 0.25 s x 3 repeats instead of 1 s x 5")
-    p.add_argument("--batches", type=_int_list, default=None, metavar="B,B,...",
+    p.add_argument("--batches", type=int_list, default=None, metavar="B,B,...",
                    help="batch sizes (default " + ",".join(map(str, JAX_BATCHES))
                         + "; --quick drops the last)")
     p.add_argument("--steps", type=int, default=None,
@@ -271,7 +271,7 @@ def run_jax_speed(args: argparse.Namespace) -> int:
     print()
     print("Rates (platoon-steps/s = B K / seconds an episode; repeats interleaved, best kept):")
     print()
-    print(_table(("B", "numpy VectorEnv", "JAX rollout", "JAX / numpy", "JAX compile [s]",
+    print(markdown_table(("B", "numpy VectorEnv", "JAX rollout", "JAX / numpy", "JAX compile [s]",
                   "one episode end to end: numpy [s]", "JAX [s] (compile incl.)",
                   "end to end JAX / numpy"),
                  [(b, f"{r['numpy_platoon_steps_per_s']:,.0f}",
@@ -283,10 +283,10 @@ def run_jax_speed(args: argparse.Namespace) -> int:
     rows = _rows(res)
     print("Targets (JAX / numpy, steady state; >= 3x at B <= 256, >= 1x above, aim 3x):")
     print()
-    print(_table(("comparison", "measured", "target", "verdict", "note"),
+    print(markdown_table(("comparison", "measured", "target", "verdict", "note"),
                  [(r.name, r.shown, r.target, r.verdict, r.note) for r in rows]))
     print()
-    print(f"- load average at the end: {_load_average()} (1, 5, 15 min)", flush=True)
+    print(f"- load average at the end: {load_average()} (1, 5, 15 min)", flush=True)
     raw: dict[str, Any] = {"budget_s": budget, "repeats": reps, "cpu_model": cpu,
                            "cpu_count": os.cpu_count(), "machine": platform.machine(),
                            "numpy": np.__version__, "blas": blas, "thread_env": THREAD_ENV,

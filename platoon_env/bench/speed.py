@@ -41,7 +41,7 @@ SCALING_FROM = 16
 SCALING_BATCHES = (256, 64)
 
 
-def _int_list(text: str) -> list[int]:
+def int_list(text: str) -> list[int]:
     try:
         values = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
@@ -78,7 +78,7 @@ def _not_measured(name: str, target: str, why: str) -> Row:
     return Row(name, None, "not measured", target, None, why)
 
 
-def _load_average() -> str:
+def load_average() -> str:
     try:
         return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except (AttributeError, OSError):  # not on every platform
@@ -91,14 +91,14 @@ def header(budget: float, reps: int, quick: bool, cpu: str, blas: str) -> str:
     return (f"platoon_env benchmark -- {time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, "
             f"{cpu}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, "
             f"numpy {np.__version__} (BLAS: {blas}); {budget:g} s x {reps} repeats per timing"
-            + (" (--quick)" if quick else "") + f"; load average {_load_average()}")
+            + (" (--quick)" if quick else "") + f"; load average {load_average()}")
 
 
 def _fmt_ratio(r: float) -> str:
     return f"{r:.2f}x" if r < 10 else f"{r:.1f}x"
 
 
-def _table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
+def markdown_table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     out += ["| " + " | ".join(cells) + " |" for cells in lines]
     return "\n".join(out)
@@ -152,7 +152,7 @@ def _scaling_table(scaling_n: Sequence[int], sweep: dict[int, float], batch: int
         lines.append((str(n), f"{1e3 * sweep[n]:.3f}", f"{sweep[n] / sweep[n0]:.1f}", prev,
                       f"{1e9 * per_vehicle[n]:.1f}",
                       f"{per_vehicle[n_last] / per_vehicle[n]:.2f}"))
-    return _table(("N", "ms per step", f"step time / that at N={n0}",
+    return markdown_table(("N", "ms per step", f"step time / that at N={n0}",
                    "step time / that at N/4 (linear: 4)", "ns per vehicle-step",
                    f"vehicle-steps/s / that at N={n_last}"), lines)
 
@@ -166,12 +166,12 @@ def add_speed_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--profile", action="store_true", help="print cProfile tops too")
     g.add_argument("--batch", type=int, default=16384,
                    help="batch of the VectorEnv rows and the RSS run (default 16384)")
-    g.add_argument("--scaling-batch", type=_int_list, default=list(SCALING_BATCHES),
+    g.add_argument("--scaling-batch", type=int_list, default=list(SCALING_BATCHES),
                    metavar="B,B,...",
                    help="fixed batches of the N sweep; the first carries the target, the "
                         "others are (info) rows (default "
                         f"{','.join(map(str, SCALING_BATCHES))})")
-    g.add_argument("--scaling-n", type=_int_list, default=list(SCALING_N), metavar="N,N,...",
+    g.add_argument("--scaling-n", type=int_list, default=list(SCALING_N), metavar="N,N,...",
                    help="follower counts of the N sweep (default "
                         f"{','.join(map(str, SCALING_N))}; the spread target covers "
                         f"N >= {SCALING_FROM})")
@@ -206,7 +206,7 @@ def run_speed(args: argparse.Namespace) -> int:
     print()
     print("References (imported in this run; a missing one is not measured):")
     print()
-    print(_table(("reference", "status", "used for"),
+    print(markdown_table(("reference", "status", "used for"),
                  [(r.name, r.status, r.used_for) for r in refs.values()]))
     print(flush=True)
     missing = [n for n in required if not refs[n].available]
@@ -361,7 +361,7 @@ def run_speed(args: argparse.Namespace) -> int:
     # report ------------------------------------------------------------------
     print("Ratios (both sides measured in this run, repeats interleaved, best kept):")
     print()
-    print(_table(("comparison", "measured", "target", "verdict", "note"),
+    print(markdown_table(("comparison", "measured", "target", "verdict", "note"),
                  [(r.name, r.shown, r.target, r.verdict, r.note) for r in rows]))
     print()
     for sweep_batch, sweep in sweeps.items():
@@ -394,7 +394,7 @@ def run_speed(args: argparse.Namespace) -> int:
     vs = raw["scaling_vehicle_steps_per_s"]
     print(f"- N sweep at batch {sweep_batches[0]}: "
           + ", ".join(f"N={n}: {vs[n]:,.0f} vehicle-steps/s" for n in scaling_n))
-    print(f"- load average at the end: {_load_average()} (1, 5, 15 min)")
+    print(f"- load average at the end: {load_average()} (1, 5, 15 min)")
     for p in profiles:
         print()
         print(p)
