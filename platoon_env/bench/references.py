@@ -41,7 +41,7 @@ class Reference:
         return ", ".join(s for s in (self.version, self.detail) if s)
 
 
-def _import_error(exc: BaseException) -> str:
+def import_error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
@@ -51,7 +51,7 @@ def _imported(ref: Reference, names: tuple[str, ...], extra: str = "bench") -> l
     try:
         return [importlib.import_module(n) for n in names]
     except ImportError as exc:
-        ref.error = _import_error(exc) + f" (pip install 'platoon-env[{extra}]')"
+        ref.error = import_error(exc) + f" (pip install 'platoon-env[{extra}]')"
         return None
 
 
@@ -68,7 +68,7 @@ def _load_mpe2() -> Reference:
         try:
             ref.module = importlib.import_module(f"mpe2.{env_name}")
         except ImportError as exc:
-            errors.append(_import_error(exc))
+            errors.append(import_error(exc))
             continue
         ref.detail = env_name
         return ref
@@ -116,7 +116,7 @@ def load_reference(name: str) -> Reference:
     return _LOADERS[name]()
 
 
-def _reference_list(text: str) -> list[str]:
+def reference_list(text: str) -> list[str]:
     names = [s.strip() for s in text.split(",") if s.strip()]
     unknown = [s for s in names if s not in REFERENCES]
     if unknown:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from platoon_env.bench.machine import blas_build, cpu_model
-from platoon_env.bench.references import BENCH_EXTRA, REFERENCES, _reference_list, load_reference
+from platoon_env.bench.references import BENCH_EXTRA, REFERENCES, reference_list, load_reference
 from platoon_env.bench.steps import (
     breakdown,
     core_blocks,
@@ -182,7 +182,7 @@ def add_speed_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--no-rss", action="store_true", help="skip the peak-RSS subprocess")
     g.add_argument("--json", type=str, default=None, metavar="PATH",
                    help="also write the raw results to this file")
-    g.add_argument("--require", type=_reference_list, default=[], metavar="NAME,...",
+    g.add_argument("--require", type=reference_list, default=[], metavar="NAME,...",
                    help="exit 1 (before timing anything) when one of these references "
                         f"cannot be imported: {', '.join(REFERENCES)}")
     g.add_argument("--strict", action="store_true",

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from platoon_env.bench.references import Reference, _import_error
+from platoon_env.bench.references import Reference, import_error
 from platoon_env.bench.timing import interleaved
 
 
@@ -153,7 +153,7 @@ def _sb3_vec_env_class() -> Any:
         try:
             return importlib.import_module(module).PlatoonSB3VecEnv
         except (ImportError, AttributeError) as exc:
-            errors.append(f"{module}: {_import_error(exc)}")
+            errors.append(f"{module}: {import_error(exc)}")
     raise ImportError("PlatoonSB3VecEnv not found (" + "; ".join(errors) + ")")
 
 
