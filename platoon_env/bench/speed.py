@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from platoon_env.bench.machine import blas_build, cpu_model
-from platoon_env.bench.references import BENCH_EXTRA, REFERENCES, reference_list, load_reference
+from platoon_env.bench.references import BENCH_EXTRA, REFERENCES, load_reference, reference_list
 from platoon_env.bench.steps import (
     breakdown,
     core_blocks,
