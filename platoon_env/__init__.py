@@ -1,17 +1,20 @@
 """platoon_env: Jond's predecessor-following platoon differential game as a multi-agent
 RL environment (PettingZoo ParallelEnv, Gymnasium views), with exact dynamics.
 
-Importing the package registers:
+Importing the package registers (:mod:`platoon_env.registration`):
 
-* PettingZoo: ``pettingzoo.make("parallel", "platoon_env/platoon-v0")`` and
-  ``pettingzoo.make("aec", "platoon_env/platoon-v0")`` (the paper example, dt = 0.01,
-  with :data:`platoon_env.envs.parallel.RL_DEFAULTS`; ``max_cycles=m`` adds a step limit);
-* Gymnasium: ``gymnasium.make("platoon_env:Platoon-v0")`` (centralised, random initial
-  states around the paper example, dt = 0.1) and ``"platoon_env:PlatoonPaper-v0"``
+* PettingZoo: ``pettingzoo.make("parallel", "platoon_env/platoon-v1")`` and
+  ``pettingzoo.make("aec", "platoon_env/platoon-v1")`` (the paper example, dt = 0.01;
+  ``max_cycles=m`` adds a step limit);
+* Gymnasium: ``gymnasium.make("platoon_env:Platoon-v1")`` (centralised, random initial
+  states around the paper example, dt = 0.1) and ``"platoon_env:PlatoonPaper-v1"``
   (centralised, the paper's exact example, dt = 0.01).
 
-Every registered id has bounded, normalised actions, a in [-1, 1] -> u = u_max * a with
-u_max = :data:`platoon_env.core.config.RL_U_MAX` = 50 m/s^2, and ends its episodes at T with
+The ``-v1`` ids have the learning recipes' action bound, a in [-1, 1] -> u = u_max * a with
+u_max = :data:`platoon_env.core.config.LEARNING_U_MAX` = 3 m/s^2, and a reward unit taken
+from a reference return (``reward_scale``; ``info["pi"]`` stays the exact PI). The
+``-v0`` ids (u_max = :data:`platoon_env.core.config.RL_U_MAX` = 50 m/s^2, reward scale 1)
+stay for one release, deprecated. Every id ends its episodes at T with
 ``terminated=True`` (T is part of the game); ``PlatoonParallelEnv(paper_example())`` is
 the paper's unbounded game for reproduction.
 """

@@ -25,3 +25,17 @@ def test_readme_usage_example_runs_and_prints_its_numbers() -> None:
     assert claimed is not None
     assert got == [float(v) for v in claimed.group(1).split(",")]
     assert min(gaps) == float(claimed.group(2))
+
+
+def test_every_readme_python_block_runs() -> None:
+    """Every ``python`` block of the README runs as printed (the ones that import the SB3
+    side need the ``rl`` extra, as the README says)."""
+    import pytest
+
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert len(blocks) >= 2
+    for i, code in enumerate(blocks):
+        if "stable_baselines3" in code or "platoon_env.rl" in code:
+            pytest.importorskip("stable_baselines3")
+        with contextlib.redirect_stdout(io.StringIO()):
+            exec(compile(code, f"README.md python block {i + 1}", "exec"), {})  # noqa: S102
