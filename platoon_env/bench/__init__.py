@@ -130,6 +130,12 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "jax", help="the jitted JAX rollout vs the numpy VectorEnv at B = 1..65536 (needs "
         "the jax extra)", description=jax_speed.__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter))
+    from platoon_env.bench import jax_train  # imports no jax: the suite's children do
+
+    jax_train.add_jax_train_arguments(suites.add_parser(
+        "jax-train", help="wall time to 2 %% of Nash: the jitted JAX PPO vs the SB3 recipe "
+        "(needs the jax and rl extras)", description=jax_train.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter))
     return p
 
 
@@ -141,6 +147,10 @@ def run_bench(args: argparse.Namespace) -> int:
         from platoon_env.bench.jax_speed import run_jax_speed
 
         return run_jax_speed(args)
+    if suite == "jax-train":
+        from platoon_env.bench.jax_train import run_jax_train
+
+        return run_jax_train(args)
     if suite == "nashconv":
         return run_nashconv(args)
     if suite == "rl":
