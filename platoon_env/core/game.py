@@ -18,13 +18,19 @@ is ``f_i(y) = c_i(y)^2``.
 For piecewise-constant inputs on a grid of step dt the effort integral is exact:
 ``dt * sum_k effort_i[k]``; the running collision term is integrated with the
 trapezoidal rule on the same grid (its integrand is not polynomial in t).
+
+:func:`errors`, :func:`gaps` and the collision term (:func:`collision_offset`,
+:func:`collision_value`, :func:`collision_term`) are written against the Array-API
+namespace of their inputs (:func:`namespace`), so the reference step
+(:mod:`platoon_env.core.step`) runs them on numpy and on ``jax.numpy`` arrays alike.
 """
 
 from __future__ import annotations
 
-from typing import TypeVar, overload
+from typing import Any, TypeVar, overload
 
 import numpy as np
+from array_api_compat import array_namespace
 from numpy.typing import ArrayLike, NDArray
 
 F64 = NDArray[np.float64]
@@ -33,11 +39,31 @@ F64 = NDArray[np.float64]
 Cost = TypeVar("Cost", float, F64)
 
 
+_NUMPY_TYPES = (np.ndarray, np.generic, float, int, list, tuple)
+
+
+def namespace(*arrays: Any) -> Any:
+    """The Array-API namespace of ``arrays``: numpy itself when none is another library's
+    array (numpy 2's main namespace is the standard's, and this skips
+    ``array_api_compat.array_namespace``'s dispatch, a few microseconds, on the sim's hot
+    path), else ``array_namespace`` of those arrays (``jax.numpy`` for JAX arrays)."""
+    others = [a for a in arrays if a is not None and not isinstance(a, _NUMPY_TYPES)]
+    return array_namespace(*others) if others else np
+
+
 def errors(x: F64, spacing: ArrayLike) -> F64:
-    """y_i = x_{i-1} - x_i - d_hat_i for i = 1..N: (..., N, 3) from x (..., N+1, 3)."""
+    """y_i = x_{i-1} - x_i - d_hat_i for i = 1..N: (..., N, 3) from x (..., N+1, 3).
+
+    numpy subtracts d_i in place from the fresh difference, which keeps x's memory
+    layout (the order, and so the last bits, of numpy's three-term reductions downstream
+    follow it); immutable arrays get the same values by a concatenation."""
+    xp = namespace(x, spacing)
     y = x[..., :-1, :] - x[..., 1:, :]
-    y[..., 0] -= np.asarray(spacing, dtype=float)
-    return y
+    if xp is np:
+        y[..., 0] -= np.asarray(spacing, dtype=float)
+        return y
+    d = xp.asarray(spacing, dtype=y.dtype)
+    return xp.concat([y[..., :1] - d[..., None], y[..., 1:]], axis=-1)
 
 
 def gaps(x: F64) -> F64:
@@ -62,8 +88,12 @@ def collision_term(
 ) -> F64:
     """c_i(y) = 1 / (mu_i |y_i + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col), (..., N),
     at the errors y (..., N, 3): :func:`collision_value` at :func:`collision_offset`."""
-    shift = np.asarray(spacing, dtype=float) - np.asarray(safe, dtype=float)
-    return collision_value(collision_offset(y, shift), np.asarray(mu), epsilon)
+    xp = namespace(y, spacing, safe, mu)
+    if xp is np:
+        shift = np.asarray(spacing, dtype=float) - np.asarray(safe, dtype=float)
+    else:
+        shift = xp.asarray(spacing, dtype=y.dtype) - xp.asarray(safe, dtype=y.dtype)
+    return collision_value(collision_offset(y, shift), xp.asarray(mu), epsilon)
 
 
 def collision_risk(
@@ -138,9 +168,13 @@ def collision_offset(y: F64, shift: ArrayLike) -> F64:
         y: (..., 3) relative errors [m, m/s, m/s^2].
         shift: d - r [m], broadcasting against ``y[..., 0]``.
     """
-    z = np.array(y, dtype=float)
-    z[..., 0] += shift
-    return z
+    xp = namespace(y, shift)
+    if xp is np:  # in place on a fresh copy, which keeps y's layout (see :func:`errors`)
+        z = np.array(y, dtype=float)
+        z[..., 0] += shift
+        return z
+    s = xp.asarray(shift, dtype=y.dtype)
+    return xp.concat([y[..., :1] + s[..., None], y[..., 1:]], axis=-1)
 
 
 def collision_value(z: F64, mu: ArrayLike, epsilon: float) -> F64:
@@ -149,7 +183,9 @@ def collision_value(z: F64, mu: ArrayLike, epsilon: float) -> F64:
 
     |z|^2 is summed over the last axis in index order (numpy's reduction of three
     entries), the order :func:`collision_derivatives` does not keep."""
-    return np.asarray(1.0 / (mu * np.sum(z * z, axis=-1) + epsilon))
+    xp = namespace(z, mu)
+    m = mu if xp is np else xp.asarray(mu)
+    return xp.asarray(1.0 / (m * xp.sum(z * z, axis=-1) + epsilon))
 
 
 @overload

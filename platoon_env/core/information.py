@@ -1,11 +1,15 @@
 """Imperfect information: sensor noise, V2V delay and packet loss, information topologies.
 
 What follower i *knows* at step k, as opposed to the true state the game is scored on
-(rewards and PIs always use the true state). numpy only; pure functions of an
-:class:`InfoState` (the V2V buffers and the current measurement noise of B platoons)
-and of random draws made by the adapters' own generators (:func:`draw`,
-:func:`draw_per_platoon`), so a seeded env reproduces them. The model and its equations
-are in docs/information.md; in short:
+(rewards and PIs always use the true state). Pure functions of an :class:`InfoState` (the
+V2V buffers and the current measurement noise of a platoon, or of a batch of them) and of
+random draws, written against the Array-API namespace of their inputs
+(:func:`platoon_env.core.game.namespace`): the numpy env runs them on B platoons with draws
+from its own generators (:func:`draw`, :func:`draw_per_platoon`), so a seeded env
+reproduces them, and :mod:`platoon_env.jax` runs the same functions on one platoon's
+``jax.numpy`` arrays, with draws from its keys and its config's constants as traced
+arrays (any object with :class:`InfoParams`' attributes stands for the model). The model
+and its equations are in docs/information.md; in short:
 
 **Sensor noise** (``config.sensor_noise`` = (sigma_p, sigma_v, sigma_a)): follower i
 measures its gap error, relative velocity and relative acceleration as::
@@ -49,14 +53,16 @@ the env uses none of this: its observations are exactly those of perfect informa
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from platoon_env.core.config import PlatoonConfig
+from platoon_env.core.game import namespace
 from platoon_env.core.model import Model
 
 __all__ = [
@@ -64,14 +70,18 @@ __all__ = [
     "LINKS",
     "Draws",
     "InfoModel",
+    "InfoParams",
     "InfoState",
     "delay_steps",
     "draw",
     "draw_per_platoon",
     "info_model",
+    "info_columns",
     "init",
     "obs_dim",
     "obs_fields",
+    "observe_fields",
+    "observe_into",
     "topology_fields",
     "remote_sources",
     "step",
@@ -80,6 +90,7 @@ __all__ = [
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 Bools = NDArray[np.bool_]
+Array = Any  # an Array-API array (numpy, jax.numpy, ...)
 
 #: The 12 base fields (as :data:`platoon_env.core.sim.OBS_FIELDS`; repeated here so that this
 #: module does not import the sim, which imports it).
@@ -152,6 +163,45 @@ def remote_sources(config: PlatoonConfig) -> I64:
     return (i - 1).astype(np.int64)
 
 
+class InfoParams(Protocol):
+    """What the information model's functions read from their ``model`` argument: an
+    :class:`InfoModel` (which :func:`info_model` derives from a
+    :class:`~platoon_env.core.model.Model`; pass the Model itself), or any object with
+    these attributes (the JAX backend passes its traced arrays this way). The sizes,
+    flags and index arrays select branches and shapes; ``loss``, ``sigma``,
+    ``remote_spacing`` and the free-response rows may be traced."""
+
+    @property
+    def delay(self) -> int: ...  # d [steps]
+    @property
+    def loss(self) -> Any: ...  # () p
+    @property
+    def sigma(self) -> Any: ...  # (3,) sensor noise std [m, m/s, m/s^2]
+    @property
+    def source(self) -> Any: ...  # (N,) int, the remote vehicle j of follower i
+    @property
+    def remote_spacing(self) -> Any: ...  # (N,) D_i [m]
+    @property
+    def same_link(self) -> Any: ...  # (N,) bool, the remote vehicle is the predecessor
+    @property
+    def n_links(self) -> int: ...  # L: 1 or 2
+    @property
+    def n_channels(self) -> int: ...  # C: 1 or 5
+    @property
+    def noisy(self) -> bool: ...  # sigma > 0 somewhere
+    @property
+    def lossy(self) -> bool: ...  # p > 0
+    @property
+    def n_followers(self) -> int: ...  # N
+    @property
+    def n_steps(self) -> int: ...  # K
+    @property
+    def horizon(self) -> float: ...  # T [s]
+    @property
+    def dt(self) -> float: ...  # [s]
+    def free_rows(self, k: Any) -> Any: ...  # (..., 3, N+1) c0, c1, c2 of e^{(T-t_k)A_i}
+
+
 @dataclass(frozen=True, eq=False)
 class InfoModel:
     """The per-config constants of the information model (:func:`info_model`)."""
@@ -165,10 +215,25 @@ class InfoModel:
     same_link: Bools  # (N,) the remote vehicle is the predecessor (one reception)
     n_links: int  # 1 (predecessor) or 2
     n_channels: int  # 1 (u_{i-1}) or 5 (u_{i-1}, then p_j, v_j, a_j, u_j)
+    n_followers: int  # N
+    n_steps: int  # K
+    horizon: float  # T [s]
+    dt: float  # [s]
+    free_group: F64  # (K+1, 3, n_g) the model's free-response table per lag group
+    gidx: I64  # (N+1,) lag group of each vehicle
+
+    @functools.cached_property
+    def noisy(self) -> bool:  # cached: read on every step
+        return bool(np.any(self.sigma > 0))
 
     @property
-    def noisy(self) -> bool:
-        return bool(np.any(self.sigma > 0))
+    def lossy(self) -> bool:
+        return self.loss > 0
+
+    def free_rows(self, k: I64) -> F64:
+        """(..., 3, N+1) c0, c1, c2 of e^{(T-t_k)A_i} at the steps k (...,)
+        (:meth:`platoon_env.core.model.Model.free_rows`)."""
+        return self.free_group[k][..., self.gidx]
 
 
 def info_model(model: Model) -> InfoModel:
@@ -192,6 +257,12 @@ def info_model(model: Model) -> InfoModel:
         same_link=source == i - 1,
         n_links=2 if topo else 1,
         n_channels=5 if topo else 1,
+        n_followers=cfg.n_followers,
+        n_steps=model.n_steps,
+        horizon=float(cfg.horizon),
+        dt=float(cfg.dt),
+        free_group=model.free_group,
+        gidx=model.gidx,
     )
     for a in (out.sigma, out.source, out.remote_spacing, out.same_link):
         a.setflags(write=False)
@@ -200,22 +271,24 @@ def info_model(model: Model) -> InfoModel:
 
 
 class InfoState(NamedTuple):
-    """What B platoons' followers know beyond their own state. Every field has a leading
-    batch axis (``platoon_env.envs.batch`` replaces rows of it as of a :class:`SimState`)."""
+    """What a platoon's followers know beyond their own state. Every field has the same
+    leading axes ``...``: (B,) in the numpy env (``platoon_env.envs.batch`` replaces rows
+    of them as of a :class:`SimState`), none for one JAX platoon (``vmap`` adds them)."""
 
-    inflight: F64  # (B, d, N, C) messages sent at steps k-d+1 .. k, oldest first
-    received: F64  # (B, N, C) held message: u_{i-1}, then (topologies) p_j, v_j, a_j, u_j
-    sent_at: I64  # (B, N, L) step at which the held message of each link was sent
-    lost: Bools  # (B, N, L) the message due on this step was lost
-    n_lost: I64  # (B, N, L) messages lost so far this episode
-    noise: F64  # (B, N, 3) sensor noise of the current measurement [m, m/s, m/s^2]
+    inflight: Array  # (..., d, N, C) messages sent at steps k-d+1 .. k, oldest first
+    received: Array  # (..., N, C) held message: u_{i-1}, then (topologies) p_j, v_j, a_j, u_j
+    sent_at: Array  # (..., N, L) int, step at which the held message of each link was sent
+    lost: Array  # (..., N, L) bool, the message due on this step was lost
+    n_lost: Array  # (..., N, L) int, messages lost so far this episode
+    noise: Array  # (..., N, 3) sensor noise of the current measurement [m, m/s, m/s^2]
 
 
 class Draws(NamedTuple):
-    """Random numbers of one step (or reset) of B platoons; ``None`` where not needed."""
+    """Random numbers of one step (or reset); ``None`` where not needed (the JAX env
+    passes zeros instead, which the functions ignore as they ignore None)."""
 
-    loss: F64 | None  # (B, N, L) uniforms in [0, 1): lost if < p (steps only, p > 0)
-    noise: F64 | None  # (B, N, 3) standard normals (sigma > 0)
+    loss: Array | None  # (..., N, L) uniforms in [0, 1): lost if < p (steps only, p > 0)
+    noise: Array | None  # (..., N, 3) standard normals (sigma > 0)
 
 
 def _draw_one(im: InfoModel, n: int, rng: np.random.Generator, batch: int,
@@ -248,84 +321,158 @@ def draw_per_platoon(model: Model, rngs: list[np.random.Generator], *,
     return Draws(cat([p.loss for p in parts]), cat([p.noise for p in parts]))
 
 
-def _messages(im: InfoModel, x: F64, u_prev: F64) -> F64:
-    """m (B, N, C): the message each follower listens to, as sent now."""
-    B, n1 = x.shape[0], x.shape[1]
-    m = np.empty((B, n1 - 1, im.n_channels))
-    m[..., 0] = u_prev[:, :-1]
+def _params(model: Model | InfoParams) -> InfoParams:
+    """The constants the functions read: a Model's :func:`info_model`, else ``model``."""
+    return info_model(model) if isinstance(model, Model) else model
+
+
+def _int_dtype(xp: Any) -> Any:
+    """The counters' integer type: int64 on numpy (as the env's step counters), else the
+    namespace's default integer (JAX's int32 unless x64 is enabled)."""
+    if xp is np:
+        return np.int64
+    return xp.__array_namespace_info__().default_dtypes()["integral"]
+
+
+@functools.cache
+def _link_of_channel(n_channels: int) -> NDArray[np.intp]:
+    """(C,) the link each channel of a message arrives on (cached: read on every step)."""
+    out = np.array([0] + [1] * (n_channels - 1), dtype=np.intp)
+    out.setflags(write=False)
+    return out
+
+
+def _messages(im: InfoParams, x: Array, u_prev: Array) -> Array:
+    """m (..., N, C): the message each follower listens to, as sent now (a new array)."""
+    xp = namespace(x, u_prev)
+    parts = [u_prev[..., :-1, None]]
     if im.n_channels > 1:
-        m[..., 1:4] = x[:, im.source, :]
-        m[..., 4] = u_prev[:, im.source]
-    return m
+        parts += [xp.take(x, xp.asarray(im.source), axis=-2),
+                  xp.take(u_prev, xp.asarray(im.source), axis=-1)[..., None]]
+    return xp.concat(parts, axis=-1)
 
 
-def _noise(im: InfoModel, draws: Draws, B: int, n: int) -> F64:
-    if draws.noise is None:
-        return np.zeros((B, n, 3))
-    return np.asarray(draws.noise, dtype=float) * im.sigma
+def _noise(im: InfoParams, draws: Draws, x: Array) -> Array:
+    """(..., N, 3) the sensor noise of the measurement at the states x (..., N+1, 3)."""
+    xp = namespace(x, draws.noise)
+    if draws.noise is None or not im.noisy:
+        return xp.zeros((*x.shape[:-2], im.n_followers, 3), dtype=x.dtype)
+    return xp.asarray(draws.noise, dtype=x.dtype) * im.sigma
 
 
-def init(model: Model, x: F64, draws: Draws) -> InfoState:
-    """The information state at a reset from states x (B, N+1, 3): every follower
+def init(model: Model | InfoParams, x: Array, draws: Draws) -> InfoState:
+    """The information state at a reset from states x (..., N+1, 3): every follower
     holds the time-0 message; ``draws`` (:func:`draw` with ``step=False``) give the
     sensor noise of the first observation."""
-    im = info_model(model)
-    B, n = x.shape[0], model.n_followers
-    m0 = _messages(im, x, np.zeros((B, n + 1)))
-    L = im.n_links
+    im = _params(model)
+    xp = namespace(x)
+    shape = (*x.shape[:-2], im.n_followers, im.n_links)
+    m0 = _messages(im, x, xp.zeros(x.shape[:-1], dtype=x.dtype))
+    ints = _int_dtype(xp)
     return InfoState(
-        inflight=np.repeat(m0[:, None], im.delay, axis=1),  # placeholders, never delivered
+        # placeholders, never delivered
+        inflight=xp.repeat(m0[..., None, :, :], im.delay, axis=-3),
         received=m0,
-        sent_at=np.zeros((B, n, L), dtype=np.int64),
-        lost=np.zeros((B, n, L), dtype=bool),
-        n_lost=np.zeros((B, n, L), dtype=np.int64),
-        noise=_noise(im, draws, B, n),
+        sent_at=xp.zeros(shape, dtype=ints),
+        lost=xp.zeros(shape, dtype=xp.bool),
+        n_lost=xp.zeros(shape, dtype=ints),
+        noise=_noise(im, draws, x),
     )
 
 
-def step(model: Model, info: InfoState, x: F64, u_prev: F64, k: I64, draws: Draws) -> InfoState:
-    """The information state after a core step to states x (B, N+1, 3) at steps k (B,),
-    the inputs of that step being u_prev (B, N+1) (module docstring). Pure."""
-    im = info_model(model)
-    B, n = x.shape[0], model.n_followers
-    d = im.delay
+def step(model: Model | InfoParams, info: InfoState, x: Array, u_prev: Array, k: Array,
+         draws: Draws) -> InfoState:
+    """The information state after a core step to states x (..., N+1, 3) at steps k
+    (...,), the inputs of that step being u_prev (..., N+1) (module docstring). Pure."""
+    im = _params(model)
+    xp = namespace(x, u_prev, k)
+    d, L = im.delay, im.n_links
+    shape = (*x.shape[:-2], im.n_followers, L)
     m = _messages(im, x, u_prev)
     if d == 0:
         arrival, inflight = m, info.inflight
     else:
-        arrival = info.inflight[:, 0]
-        inflight = np.concatenate([info.inflight[:, 1:], m[:, None]], axis=1)
-    sent = k - d  # (B,) when the arriving message was sent
-    due = np.broadcast_to((sent >= 1)[:, None, None], (B, n, im.n_links))
-    if draws.loss is not None:
-        lost = np.asarray(draws.loss) < im.loss  # (B, N, L)
-        if im.n_links > 1:
-            lost[:, im.same_link, 1] = lost[:, im.same_link, 0]
-        lost &= due
+        arrival = info.inflight[..., 0, :, :]
+        inflight = xp.concat([info.inflight[..., 1:, :, :], m[..., None, :, :]], axis=-3)
+    sent = k - d  # (...,) when the arriving message was sent
+    due = xp.broadcast_to((sent >= 1)[..., None, None], shape)
+    if draws.loss is not None and im.lossy:
+        lost = draws.loss < im.loss  # (..., N, L)
+        if L > 1:  # vehicle 1's two links, both from the leader, are one reception
+            remote = xp.where(xp.asarray(im.same_link), lost[..., 0], lost[..., 1])
+            lost = xp.stack([lost[..., 0], remote], axis=-1)
+        lost = lost & due
     else:
-        lost = np.zeros((B, n, im.n_links), dtype=bool)
+        lost = xp.zeros(shape, dtype=xp.bool)
     got = due & ~lost
-    link_of_channel = np.zeros(im.n_channels, dtype=np.intp)
-    link_of_channel[1:] = 1
-    received = np.where(got[..., link_of_channel], arrival, info.received)
-    sent_at = np.where(got, sent[:, None, None], info.sent_at)
+    channels = xp.asarray(_link_of_channel(im.n_channels))
+    received = xp.where(xp.take(got, channels, axis=-1), arrival, info.received)
+    sent_at = xp.where(got, xp.astype(sent, info.sent_at.dtype)[..., None, None],
+                       info.sent_at)
     return InfoState(
         inflight=inflight,
         received=received,
         sent_at=sent_at,
         lost=lost,
-        n_lost=info.n_lost + lost,
-        noise=_noise(im, draws, B, n),
+        n_lost=info.n_lost + xp.astype(lost, info.n_lost.dtype),
+        noise=_noise(im, draws, x),
     )
 
 
-def observe_into(model: Model, x: F64, k: I64, info: InfoState, F: F64) -> F64:
-    """The observation fields (D, B (N+1)) on the flat layout of
-    :func:`platoon_env.core.sim.observe`, from its perfect-information fields ``F``
-    (12, B (N+1)): noise added to the measured fields and those derived from them, the
-    received predecessor input in ``predecessor_input``, the topology's fields appended
-    (module docstring). ``F`` is modified in place and returned, or extended."""
-    im = info_model(model)
+#: The perfect-information fields the sensor noise enters (module docstring), in order.
+NOISY_FIELDS = (0, 1, 2, 3, 4, 5, 6)
+
+
+def _noise_terms(im: InfoParams, k: Array, noise: Array) -> tuple[Array, ...]:
+    """What the sensor noise (..., N, 3) adds to each of :data:`NOISY_FIELDS` at steps
+    k (...,), each (..., N): n_p, n_v, n_a to the measured errors, to ``pred_*``
+    n_p + s n_v + c0 n_a, n_v + c1 n_a, c2 n_a (c of the predecessor, s = T - t_k), n_p
+    to the safety margin."""
+    xp = namespace(k, noise)
+    K = im.n_steps
+    kk = xp.minimum(k, K)
+    to_go = im.horizon - im.dt * xp.astype(kk, noise.dtype)
+    s = xp.where(kk >= K, xp.zeros_like(to_go), to_go)[..., None]
+    c = im.free_rows(kk)[..., :-1]  # (..., 3, N): e^{sA} entries of vehicles 0..N-1
+    n_p, n_v, n_a = noise[..., 0], noise[..., 1], noise[..., 2]
+    return (n_p, n_v, n_a, n_p + s * n_v + c[..., 0, :] * n_a, n_v + c[..., 1, :] * n_a,
+            c[..., 2, :] * n_a, n_p)
+
+
+def _topology_terms(im: InfoParams, x: Array, received: Array) -> tuple[Array, ...]:
+    """The topology's four fields (module docstring), each (..., N), from the states x
+    (..., N+1, 3) and the held messages (..., N, 5)."""
+    xi = x[..., 1:, :]
+    return (received[..., 1] - xi[..., 0] - im.remote_spacing,
+            received[..., 2] - xi[..., 1], received[..., 3] - xi[..., 2], received[..., 4])
+
+
+def observe_fields(model: Model | InfoParams, x: Array, k: Array, info: InfoState,
+                   F: Array) -> Array:
+    """The observation fields (..., N, D) from the perfect-information fields F
+    (..., N, 12) (:data:`BASE_FIELDS`) of the states x (..., N+1, 3) at steps k (...,):
+    noise added to the measured fields and those derived from them, the received
+    predecessor input in ``predecessor_input``, the topology's fields appended (module
+    docstring). A new array; :func:`observe_into` is its in-place form on the sim's
+    flat layout."""
+    im = _params(model)
+    xp = namespace(x, k, F)
+    cols = [F[..., j] for j in range(F.shape[-1])]
+    if im.noisy:
+        for j, term in zip(NOISY_FIELDS, _noise_terms(im, k, info.noise), strict=True):
+            cols[j] = cols[j] + term
+    cols[8] = info.received[..., 0]
+    if im.n_links > 1:
+        cols += _topology_terms(im, x, info.received)
+    return xp.stack(cols, axis=-1)
+
+
+def observe_into(model: Model | InfoParams, x: F64, k: I64, info: InfoState, F: F64) -> F64:
+    """:func:`observe_fields` on the flat layout of :func:`platoon_env.core.sim.observe`
+    (numpy, B platoons): the fields (D, B (N+1)) from the perfect-information ones
+    ``F`` (12, B (N+1)), which are modified in place and returned, or extended. It
+    trades the new arrays for in-place rows on the sim's layout; the sums are the same."""
+    im = _params(model)
     B, n1 = x.shape[0], x.shape[1]
     n = n1 - 1
     D = F.shape[0] + 4 * (im.n_links - 1)
@@ -336,41 +483,28 @@ def observe_into(model: Model, x: F64, k: I64, info: InfoState, F: F64) -> F64:
         out = F
     V = out.reshape(D, B, n1)[:, :, :n]  # (D, B, N) view of the followers' slots
     if im.noisy:
-        nz = info.noise  # (B, N, 3)
-        K = model.n_steps
-        kk = np.minimum(k, K)
-        s = np.where(kk >= K, 0.0, model.config.horizon - model.config.dt * kk)[:, None]
-        c = model.free_rows(kk)[:, :, :-1]  # (B, 3, N): e^{sA} entries of vehicles 0..N-1
-        n_p, n_v, n_a = nz[..., 0], nz[..., 1], nz[..., 2]
-        V[0] += n_p
-        V[1] += n_v
-        V[2] += n_a
-        V[3] += n_p + s * n_v + c[:, 0] * n_a
-        V[4] += n_v + c[:, 1] * n_a
-        V[5] += c[:, 2] * n_a
-        V[6] += n_p
+        for j, term in zip(NOISY_FIELDS, _noise_terms(im, k, info.noise), strict=True):
+            V[j] += term
     V[8] = info.received[..., 0]
     if im.n_links > 1:
-        r = info.received
-        xi = x[:, 1:, :]
-        V[12] = r[..., 1] - xi[..., 0] - im.remote_spacing
-        V[13] = r[..., 2] - xi[..., 1]
-        V[14] = r[..., 3] - xi[..., 2]
-        V[15] = r[..., 4]
+        V[12:16] = _topology_terms(im, x, info.received)
     return out
 
 
-def info_columns(model: Model, info: InfoState, k: I64) -> dict[str, Any]:
-    """Per-follower info arrays of B platoons (docs/information.md, "What info reports"):
-    ``sensor_noise`` (B, N, 3), ``v2v_received`` (B, N, C), ``v2v_age`` (B, N, L) steps
-    since the held message of each link was sent, ``v2v_lost`` (B, N, L) the message due
-    on this step was lost, ``v2v_lost_total`` (B, N, L). Fresh copies."""
+def info_columns(model: Model | InfoParams, info: InfoState, k: Array) -> dict[str, Any]:
+    """Per-follower info arrays of a platoon or a batch (docs/information.md, "What info
+    reports"): ``sensor_noise`` (..., N, 3), ``v2v_received`` (..., N, C), ``v2v_age``
+    (..., N, L) steps since the held message of each link was sent, ``v2v_lost``
+    (..., N, L) the message due on this step was lost, ``v2v_lost_total`` (..., N, L).
+    Fresh copies (``model`` is not read; it keeps the signature of the other
+    functions)."""
+    xp = namespace(k, info.noise)
     return {
-        "sensor_noise": info.noise.copy(),
-        "v2v_received": info.received.copy(),
-        "v2v_age": k[:, None, None] - info.sent_at,
-        "v2v_lost": info.lost.copy(),
-        "v2v_lost_total": info.n_lost.copy(),
+        "sensor_noise": xp.asarray(info.noise, copy=True),
+        "v2v_received": xp.asarray(info.received, copy=True),
+        "v2v_age": k[..., None, None] - info.sent_at,
+        "v2v_lost": xp.asarray(info.lost, copy=True),
+        "v2v_lost_total": xp.asarray(info.n_lost, copy=True),
     }
 
 

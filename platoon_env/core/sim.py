@@ -241,7 +241,9 @@ def free_errors(model: Model, x: F64, k: NDArray[np.int64]) -> F64:
     if no vehicle applied any more input after step k, from the states ``x``
     (B, N+1, 3) [m, m/s, m/s^2] at the steps ``k`` (B,) (clipped to K). The observations'
     ``pred_*`` fields and the shaping potential are this function; with equal lags it is
-    e^{(T-t_k) A} y_i(t_k).
+    e^{(T-t_k) A} y_i(t_k). An optimisation of :func:`platoon_env.core.step.free_errors`
+    (the differences of the states first, then the free response: another association,
+    so the last bits may differ), parity-tested against it.
     """
     return _free_errors(model, np.asarray(x, dtype=float), np.asarray(k, dtype=np.int64))
 

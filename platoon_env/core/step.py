@@ -46,8 +46,9 @@ from typing import Any, NamedTuple, Protocol
 
 from array_api_compat import array_namespace
 
-__all__ = ["PIIncrement", "State", "StepModel", "errors", "free_errors", "potential", "reward",
-           "step"]
+from platoon_env.core import game
+
+__all__ = ["PIIncrement", "State", "StepModel", "free_errors", "potential", "reward", "step"]
 
 Array = Any  # an Array-API array (numpy, jax.numpy, ...)
 
@@ -112,30 +113,16 @@ class PIIncrement(NamedTuple):
     terminal: Array  # omega_i |y_i(T)|^2 on the last step, else 0
 
 
-def errors(model: StepModel, x: Array) -> tuple[Array, Array, Array]:
-    """y_i = x_{i-1} - x_i - d_hat_i by component (y_p, y_v, y_a), each (..., N), from
-    states x (..., N+1, 3)."""
-    xp = array_namespace(x)
-    d = xp.asarray(model.spacing)
-    y_p = (x[..., :-1, 0] - x[..., 1:, 0]) - d
-    y_v = x[..., :-1, 1] - x[..., 1:, 1]
-    y_a = x[..., :-1, 2] - x[..., 1:, 2]
-    return y_p, y_v, y_a
+def _collision_term(model: StepModel, y: Array) -> Array:
+    """c_i(y) = 1 / (mu_i |y + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col), (..., N),
+    at the errors y (..., N, 3) (:func:`platoon_env.core.game.collision_term`)."""
+    return game.collision_term(y, model.spacing, model.safe, model.mu, model.config.epsilon)
 
 
-def _collision_term(model: StepModel, y: tuple[Array, Array, Array]) -> Array:
-    """c_i(y) = 1 / (mu_i |y + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col), (..., N)."""
-    xp = array_namespace(y[0])
-    y_p, y_v, y_a = y
-    shift = xp.asarray(model.spacing) - xp.asarray(model.safe)  # d_i - r_i
-    sq = (y_p + shift) ** 2 + y_v**2 + y_a**2
-    return 1.0 / (xp.asarray(model.mu) * sq + model.config.epsilon)
-
-
-def _terminal_error_cost(model: StepModel, y: tuple[Array, Array, Array]) -> Array:
-    """omega_i |y_i|^2, (..., N)."""
-    xp = array_namespace(y[0])
-    y_p, y_v, y_a = y
+def _terminal_error_cost(model: StepModel, y: Array) -> Array:
+    """omega_i |y_i|^2, (..., N), at the errors y (..., N, 3)."""
+    xp = array_namespace(y)
+    y_p, y_v, y_a = y[..., 0], y[..., 1], y[..., 2]
     return xp.asarray(model.omega) * (y_p * y_p + y_v * y_v + y_a * y_a)
 
 
@@ -177,7 +164,7 @@ def step(model: StepModel, state: State, u: Array, u_leader: Array) -> tuple[Sta
         rate = du * du
     effort = dt * rate
 
-    y, y_next = errors(model, x), errors(model, x_next)
+    y, y_next = game.errors(x, model.spacing), game.errors(x_next, model.spacing)
     zero = xp.zeros_like(effort)
     is_last = xp.asarray(k_next >= K)[..., None]  # broadcasts over the followers
     terminal = xp.where(is_last, _terminal_error_cost(model, y_next), zero)
@@ -200,10 +187,11 @@ def step(model: StepModel, state: State, u: Array, u_leader: Array) -> tuple[Sta
     return State(x_next, k_next), PIIncrement(effort, collision, penalty, terminal)
 
 
-def free_errors(model: StepModel, state: State) -> tuple[Array, Array, Array]:
-    """yhat_i by component (yhat_p, yhat_v, yhat_a), each (..., N): the errors at T if no
-    vehicle applied any more input (the observation's ``pred_*`` fields, and the argument
-    of :func:`potential`, whose docstring gives the formulas)."""
+def free_errors(model: StepModel, state: State) -> Array:
+    """yhat_i (..., N, 3): the errors at T if no vehicle applied any more input (the
+    observation's ``pred_*`` fields, and the argument of :func:`potential`, whose
+    docstring gives the formulas). :func:`platoon_env.core.sim.free_errors` is its
+    optimisation on the sim's flat rows."""
     xp = array_namespace(state.x)
     x, K = state.x, model.n_steps
     k = xp.astype(xp.minimum(xp.asarray(state.k), K), x.dtype)
@@ -215,7 +203,7 @@ def free_errors(model: StepModel, state: State) -> tuple[Array, Array, Array]:
     c0 = tau * tau * (c2 - 1.0) + tau * s
     p, v, a = x[..., 0], x[..., 1], x[..., 2]
     free = xp.stack([p + s * v + c0 * a, v + c1 * a, c2 * a], axis=-1)  # x^free(T)
-    return errors(model, free)
+    return game.errors(free, model.spacing)
 
 
 def potential(model: StepModel, state: State) -> Array:

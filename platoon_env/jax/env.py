@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from platoon_env.core import game
+from platoon_env.core import game, information
 from platoon_env.core import step as ref
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.information import obs_fields as _obs_fields
@@ -77,7 +77,7 @@ class EnvState(NamedTuple):
     collided: Array  # (N,) bool, ever
     clipped: Array  # (N,) bool, the last action was clipped
     done: Array  # () bool, the episode has ended (terminated)
-    info: jinfo.InfoState  # the information state (used only with imperfect information)
+    info: information.InfoState  # the information state (used only with imperfect information)
 
 
 class PlatoonJaxEnv:
@@ -165,11 +165,11 @@ class PlatoonJaxEnv:
         p = self.params if params is None else params
         k_init, k_info = jax.random.split(key)
         x0 = self.sample_initial_state(k_init, p) if initial_state is None else initial_state
-        draws = jinfo.draw(self.static, k_info, self.dtype)
+        draws = jinfo.key_draws(self.static, k_info, self.dtype)
         state = self.reset_to(x0, draws, p)
         return self.get_obs(state, p), state
 
-    def reset_to(self, x0: Array, draws: jinfo.Draws | None = None,
+    def reset_to(self, x0: Array, draws: information.Draws | None = None,
                  params: EnvParams | None = None) -> EnvState:
         """The state at a reset to the start x0 (N+1, 3), with the information draws
         ``draws`` (the first measurement's noise; zeros if None)."""
@@ -178,7 +178,8 @@ class PlatoonJaxEnv:
         x0 = jnp.asarray(x0, self.dtype)
         n = s.n_followers
         if draws is None:
-            draws = jinfo.Draws(jnp.zeros((n, s.n_links), x0.dtype), jnp.zeros((n, 3), x0.dtype))
+            draws = information.Draws(jnp.zeros((n, s.n_links), x0.dtype),
+                                      jnp.zeros((n, 3), x0.dtype))
         k = jnp.asarray(0, jnp.int32)
         zeros = jnp.zeros(n, x0.dtype)
         if s.reward_mode == "shaped":
@@ -191,7 +192,7 @@ class PlatoonJaxEnv:
             x=x0, k=k, u_prev=jnp.zeros(n + 1, x0.dtype), effort=zeros, terminal=zeros,
             collision_cost=zeros, penalty=zeros, shaping_offset=offset, min_gap=gap,
             in_collision=coll, collided=coll, clipped=jnp.zeros(n, bool),
-            done=jnp.asarray(False), info=jinfo.init(s, p, x0, draws),
+            done=jnp.asarray(False), info=information.init(jinfo.info_params(s, p), x0, draws),
         )
 
     # ------------------------------------------------------------ step
@@ -199,7 +200,7 @@ class PlatoonJaxEnv:
         """The actions dict as an (N,) array, agents in order."""
         return jnp.stack([jnp.reshape(jnp.asarray(actions[a]), ()) for a in self.agents])
 
-    def transition(self, state: EnvState, actions: Array, draws: jinfo.Draws,
+    def transition(self, state: EnvState, actions: Array, draws: information.Draws,
                    params: EnvParams | None = None) -> tuple[EnvState, Array]:
         """One step under the actions (N,) with the information draws ``draws``: the next
         state and the rewards (N,). Pure; no reset."""
@@ -222,7 +223,7 @@ class PlatoonJaxEnv:
         u_all = jnp.concatenate([u_leader[None], u])
         info = state.info
         if s.imperfect:
-            info = jinfo.step(s, p, info, nxt.x, u_all, nxt.k, draws)
+            info = information.step(jinfo.info_params(s, p), info, nxt.x, u_all, nxt.k, draws)
         new = EnvState(
             x=nxt.x, k=nxt.k, u_prev=u_all, effort=state.effort + inc.effort,
             terminal=state.terminal + inc.terminal,
@@ -239,7 +240,7 @@ class PlatoonJaxEnv:
                             dict[str, Array]]:
         """One step without auto-reset (JaxMARL's ``step_env``)."""
         p = self.params if params is None else params
-        draws = jinfo.draw(self.static, key, state.x.dtype)
+        draws = jinfo.key_draws(self.static, key, state.x.dtype)
         new, reward = self.transition(state, self.actions_array(actions), draws, p)
         rewards = {a: reward[i] for i, a in enumerate(self.agents)}
         dones: dict[str, Array] = dict.fromkeys(self.agents, new.done)
@@ -273,15 +274,16 @@ class PlatoonJaxEnv:
         s = self.static
         model = step_model(s, p)
         here = ref.State(state.x, state.k)
-        y_p, y_v, y_a = ref.errors(model, state.x)
-        f_p, f_v, f_a = ref.free_errors(model, here)
+        y = cast(Array, game.errors(state.x, p.spacing))  # type: ignore[arg-type]
+        f = ref.free_errors(model, here)
         dtype = state.x.dtype
         margin = (state.x[:-1, 0] - state.x[1:, 0]) - p.safe
-        ttg = jnp.broadcast_to(1.0 - state.k.astype(dtype) / s.n_steps, y_p.shape)
-        F = jnp.stack([y_p, y_v, y_a, f_p, f_v, f_a, margin, ttg, state.u_prev[:-1],
-                       p.omega, p.mu, p.tau[1:]], axis=-1)
+        ttg = jnp.broadcast_to(1.0 - state.k.astype(dtype) / s.n_steps, margin.shape)
+        F = jnp.stack([y[:, 0], y[:, 1], y[:, 2], f[:, 0], f[:, 1], f[:, 2], margin, ttg,
+                       state.u_prev[:-1], p.omega, p.mu, p.tau[1:]], axis=-1)
         if s.imperfect:
-            F = jinfo.observe(s, p, state.x, state.k, state.info, F)
+            F = information.observe_fields(jinfo.info_params(s, p), state.x, state.k,
+                                           state.info, F)
         return F
 
     def observations_of(self, state: EnvState, params: EnvParams | None = None) -> Array:
@@ -304,7 +306,9 @@ class PlatoonJaxEnv:
             "t": state.k * self.static.dt,
         }
         if self.static.imperfect:
-            out.update(jinfo.info_columns(state.info, state.k))
+            p = self.params if params is None else params
+            out.update(information.info_columns(jinfo.info_params(self.static, p), state.info,
+                                                state.k))
         return out
 
 

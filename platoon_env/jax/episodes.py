@@ -77,7 +77,7 @@ def _episode(env: PlatoonJaxEnv, policy: JaxPolicy | None, precise: bool,
              ) -> tuple[tuple[EnvState, Array], tuple[Array, Array]]:
         st, ret = carry
         k_step, row = inp
-        draws = jinfo.draw(s, k_step, dtype)
+        draws = jinfo.key_draws(s, k_step, dtype)
         new, r = env.transition(st, actions(st, row), draws, params)
         # an ended episode (terminate_on_collision) stays as it ended
         new = jax.tree.map(lambda o, nw: jnp.where(st.done, o, nw), st, new)

@@ -1,8 +1,13 @@
-"""Imperfect information on JAX arrays: :mod:`platoon_env.core.information` for one
-platoon (``vmap`` for batches), the same equations in the same order, parity-tested
-against it on shared draws.
+"""Imperfect information on JAX arrays: the glue that runs
+:mod:`platoon_env.core.information`'s own functions (``init``, ``step``,
+``observe_fields``, ``info_columns``, on one platoon; ``vmap`` for batches) on a JAX env.
 
-The draws are JAX's (:func:`draw`: ``jax.random.uniform`` for the losses,
+:func:`info_params` gives those functions a config's constants from the env's
+:class:`~platoon_env.jax.params.Static` (sizes, flags, the link indices: compile-time) and
+:class:`~platoon_env.jax.params.EnvParams` (sigma, p, the remote spacings, the
+free-response table: traced, so one compiled function serves a batch of configs).
+
+The draws are JAX's (:func:`key_draws`: ``jax.random.uniform`` for the losses,
 ``jax.random.normal`` for the sensor noise, from the step's key), so a JAX env and a
 numpy env seeded alike realise different noise; both draw from the same distributions.
 :func:`platoon_env.jax.env.PlatoonJaxEnv.transition` takes the draws as an argument, so a
@@ -15,35 +20,57 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from platoon_env.core.information import Draws
 from platoon_env.jax.params import EnvParams, Static
 
-__all__ = ["Draws", "InfoState", "draw", "init", "observe", "step"]
+__all__ = ["JaxInfoParams", "info_params", "key_draws"]
 
 Array = jax.Array
 
 
-class InfoState(NamedTuple):
-    """What one platoon's followers know beyond their own state (as
-    :class:`platoon_env.core.information.InfoState`, without the batch axis)."""
+class JaxInfoParams(NamedTuple):
+    """A config's information constants as :class:`platoon_env.core.information.InfoParams`
+    reads them (:func:`info_params`)."""
 
-    inflight: Array  # (d, N, C) messages sent at steps k-d+1 .. k, oldest first
-    received: Array  # (N, C) held message: u_{i-1}, then (topologies) p_j, v_j, a_j, u_j
-    sent_at: Array  # (N, L) int, step at which the held message of each link was sent
-    lost: Array  # (N, L) bool, the message due on this step was lost
-    n_lost: Array  # (N, L) int, messages lost so far this episode
-    noise: Array  # (N, 3) sensor noise of the current measurement [m, m/s, m/s^2]
+    delay: int  # d [steps]
+    loss: Array  # () p
+    sigma: Array  # (3,) [m, m/s, m/s^2]
+    source: np.ndarray  # (N,) int, the remote vehicle of each follower
+    remote_spacing: Array  # (N,) D_i [m]
+    same_link: np.ndarray  # (N,) bool
+    n_links: int
+    n_channels: int
+    noisy: bool
+    lossy: bool
+    n_followers: int
+    n_steps: int
+    horizon: float
+    dt: float
+    free_coeffs: Array  # (K+1, 3, N+1) c0, c1, c2 of e^{(T-t_k)A_i}
+
+    def free_rows(self, k: Array) -> Array:
+        """(..., 3, N+1) the free-response entries at the steps k (...,)."""
+        return self.free_coeffs[k]
 
 
-class Draws(NamedTuple):
-    """The random numbers of one step (or reset) of one platoon."""
+def info_params(static: Static, params: EnvParams) -> JaxInfoParams:
+    """The information constants of a config's two parts."""
+    s = static
+    return JaxInfoParams(
+        delay=s.delay, loss=params.packet_loss, sigma=params.sensor_noise,
+        source=np.asarray(s.source, dtype=np.int32), remote_spacing=params.remote_spacing,
+        same_link=np.asarray(s.same_link, dtype=bool), n_links=s.n_links,
+        n_channels=s.n_channels, noisy=s.noisy, lossy=s.lossy, n_followers=s.n_followers,
+        n_steps=s.n_steps, horizon=s.horizon, dt=s.dt, free_coeffs=params.free_coeffs,
+    )
 
-    loss: Array  # (N, L) uniforms in [0, 1): lost if < p
-    noise: Array  # (N, 3) standard normals
 
-
-def draw(static: Static, key: Array, dtype: jnp.dtype) -> Draws:
-    """The draws of a step from ``key`` (zeros for what the config does not use)."""
+def key_draws(static: Static, key: Array, dtype: jnp.dtype) -> Draws:
+    """The draws of one platoon's step from ``key``: (N, L) uniforms and (N, 3) standard
+    normals (zeros for what the config does not use, so that every step's draws have the
+    same structure under ``jit`` and ``scan``)."""
     n, L = static.n_followers, static.n_links
     k_loss, k_noise = jax.random.split(key)
     loss = (jax.random.uniform(k_loss, (n, L), dtype) if static.lossy
@@ -52,95 +79,3 @@ def draw(static: Static, key: Array, dtype: jnp.dtype) -> Draws:
              else jnp.zeros((n, 3), dtype))
     return Draws(loss, noise)
 
-
-def _messages(static: Static, x: Array, u_prev: Array) -> Array:
-    """(N, C): the message each follower listens to, as sent now."""
-    m = u_prev[:-1, None]
-    if static.n_channels > 1:
-        src = jnp.asarray(static.source)
-        m = jnp.concatenate([m, x[src, :], u_prev[src, None]], axis=-1)
-    return m
-
-
-def _noise(static: Static, params: EnvParams, draws: Draws) -> Array:
-    if not static.noisy:
-        return jnp.zeros_like(draws.noise)
-    return draws.noise * params.sensor_noise
-
-
-def init(static: Static, params: EnvParams, x: Array, draws: Draws) -> InfoState:
-    """The information state at a reset from the start x (N+1, 3)."""
-    n, L = static.n_followers, static.n_links
-    m0 = _messages(static, x, jnp.zeros(x.shape[0], x.dtype))
-    zeros = jnp.zeros((n, L), jnp.int32)
-    return InfoState(
-        inflight=jnp.repeat(m0[None], static.delay, axis=0),  # placeholders, never delivered
-        received=m0, sent_at=zeros, lost=jnp.zeros((n, L), bool), n_lost=zeros,
-        noise=_noise(static, params, draws),
-    )
-
-
-def step(static: Static, params: EnvParams, info: InfoState, x: Array, u_prev: Array,
-         k: Array, draws: Draws) -> InfoState:
-    """The information state after a step to the state x (N+1, 3) at step k, the inputs
-    of that step being u_prev (N+1,)."""
-    n, L, d = static.n_followers, static.n_links, static.delay
-    m = _messages(static, x, u_prev)
-    if d == 0:
-        arrival, inflight = m, info.inflight
-    else:
-        arrival = info.inflight[0]
-        inflight = jnp.concatenate([info.inflight[1:], m[None]], axis=0)
-    sent = k - d  # when the arriving message was sent
-    due = jnp.broadcast_to(sent >= 1, (n, L))
-    if static.lossy:
-        lost = draws.loss < params.packet_loss
-        if L > 1:  # vehicle 1's two links are one reception
-            lost = lost.at[:, 1].set(jnp.where(jnp.asarray(static.same_link), lost[:, 0],
-                                               lost[:, 1]))
-        lost = lost & due
-    else:
-        lost = jnp.zeros((n, L), bool)
-    got = due & ~lost
-    link_of_channel = jnp.asarray([0] + [1] * (static.n_channels - 1))
-    received = jnp.where(got[:, link_of_channel], arrival, info.received)
-    sent_at = jnp.where(got, sent.astype(info.sent_at.dtype), info.sent_at)
-    return InfoState(inflight, received, sent_at, lost,
-                     info.n_lost + lost.astype(info.n_lost.dtype),
-                     _noise(static, params, draws))
-
-
-def observe(static: Static, params: EnvParams, x: Array, k: Array, info: InfoState,
-            F: Array) -> Array:
-    """The observation fields (N, D) from the perfect-information fields F (N, 12):
-    noise on the measured fields and those derived from them, the received predecessor
-    input, the topology's fields appended (:func:`platoon_env.core.information.observe_into`)."""
-    if static.noisy:
-        K = static.n_steps
-        n_p, n_v, n_a = info.noise[:, 0], info.noise[:, 1], info.noise[:, 2]
-        kk = jnp.minimum(k, K)
-        s = jnp.where(kk >= K, 0.0, static.horizon - static.dt * kk).astype(F.dtype)
-        c = params.free_coeffs[kk][:, :-1]  # (3, N): e^{sA} entries of vehicles 0..N-1
-        F = F.at[:, 0].add(n_p)
-        F = F.at[:, 1].add(n_v)
-        F = F.at[:, 2].add(n_a)
-        F = F.at[:, 3].add(n_p + s * n_v + c[0] * n_a)
-        F = F.at[:, 4].add(n_v + c[1] * n_a)
-        F = F.at[:, 5].add(c[2] * n_a)
-        F = F.at[:, 6].add(n_p)
-    r = info.received
-    F = F.at[:, 8].set(r[:, 0])
-    if static.n_links > 1:
-        xi = x[1:, :]
-        extra = jnp.stack([r[:, 1] - xi[:, 0] - params.remote_spacing, r[:, 2] - xi[:, 1],
-                           r[:, 3] - xi[:, 2], r[:, 4]], axis=-1)
-        F = jnp.concatenate([F, extra], axis=-1)
-    return F
-
-
-def info_columns(info: InfoState, k: Array) -> dict[str, Array]:
-    """The per-follower info arrays of :func:`platoon_env.core.information.info_columns`."""
-    return {
-        "sensor_noise": info.noise, "v2v_received": info.received,
-        "v2v_age": k - info.sent_at, "v2v_lost": info.lost, "v2v_lost_total": info.n_lost,
-    }

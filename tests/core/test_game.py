@@ -178,3 +178,46 @@ def test_collision_offset_is_a_float64_copy() -> None:
     np.testing.assert_array_equal(z, [[float(y[0, 0]) + 1.0 / 3.0, float(y[0, 1]),
                                        float(y[0, 2])]])
     np.testing.assert_array_equal(y, np.array([[0.1, -0.2, 0.3]], np.float32))
+
+
+# ---------------------------------------------------------------- numpy and JAX arrays
+
+
+def test_errors_and_collision_term_give_numpy_and_jax_the_same_values() -> None:
+    """errors, collision_offset, collision_value and collision_term are written once for
+    any Array-API namespace; numpy's in-place form (which keeps the input's memory
+    layout) against the concatenating form JAX arrays take, on C-ordered and transposed
+    (non-contiguous) numpy inputs: the same values (errors and offsets exactly, c to
+    1e-15 relative: numpy and XLA may sum |z|^2 in another order), float64 under x64."""
+    jax = pytest.importorskip("jax")
+    jnp = jax.numpy
+    old = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    try:
+        rng = np.random.default_rng(8)
+        spacing, safe = np.array([7.0, 6.5, 8.0, 7.5]), np.array([2.0, 1.5, 2.5, 1.0])
+        mu = np.array([10.0, 4.0, 2.0, 1.0])
+        for x in (rng.normal(size=(6, 5, 3)) * 4,
+                  np.asarray(rng.normal(size=(3, 6, 5)) * 4).transpose(1, 2, 0)):
+            y = game.errors(x, spacing)
+            assert np.argsort(y.strides).tolist() == np.argsort(x.strides).tolist()  # layout
+            jy = game.errors(jnp.asarray(x), jnp.asarray(spacing))
+            np.testing.assert_array_equal(np.asarray(jy), y)
+            np.testing.assert_array_equal(np.asarray(game.errors(jnp.asarray(x), spacing)), y)
+            z = game.collision_offset(y, spacing - safe)
+            np.testing.assert_array_equal(
+                np.asarray(game.collision_offset(jy, jnp.asarray(spacing - safe))), z)
+            c = game.collision_term(y, spacing, safe, mu, 0.1)
+            assert c.shape == (6, 4)
+            np.testing.assert_allclose(game.collision_value(z, mu, 0.1), c, rtol=0, atol=0)
+            np.testing.assert_allclose(
+                np.asarray(game.collision_term(jy, spacing, safe, jnp.asarray(mu), 0.1)), c,
+                rtol=1e-15)
+            np.testing.assert_allclose(
+                np.asarray(game.collision_value(jnp.asarray(z), mu, 0.1)), c, rtol=1e-15)
+        point = game.collision_offset(np.array([0.5, -1.0, 2.0]), 1.5)  # one point (3,)
+        np.testing.assert_array_equal(
+            np.asarray(game.collision_offset(jnp.array([0.5, -1.0, 2.0]), 1.5)), point)
+        assert game.collision_value(point, 3.0, 0.1).shape == ()
+    finally:
+        jax.config.update("jax_enable_x64", old)

@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import data_equivalence
 
 import platoon_env  # noqa: F401  (registers the ids)
 from platoon_env import PlatoonParallelEnv, make_config, paper_random
-from platoon_env.core import initial_states, sim
+from platoon_env.core import information, initial_states, sim
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.information import (
     INFO_KEYS,
@@ -405,3 +405,127 @@ def test_sb3_vec_env_infos_unchanged_with_perfect_information() -> None:
         if not dones.any():
             assert infos == [{}] * 8
     assert all(not set(INFO_KEYS) & set(i) and "pi" in i for i in infos)
+
+
+# ------------------------------------------------------- one model, numpy and JAX arrays
+
+INFO_OPTIONS = (
+    {},
+    {"sensor_noise": (0.2, 0.1, 0.05)},
+    {"v2v_delay": 2},
+    {"packet_loss": 0.4},
+    {"topology": "predecessor_leader", "v2v_delay": 1, "packet_loss": 0.3},
+    {"topology": "two_predecessor", "sensor_noise": (0.1, 0.1, 0.1), "packet_loss": 0.5},
+    {"topology": "two_predecessor", "v2v_delay": 3, "sensor_noise": (0.1, 0.0, 0.3)},
+)
+
+
+def _option_id(opts: dict[str, Any]) -> str:
+    return ",".join(opts) or "perfect"
+
+
+def _episode(cfg: PlatoonConfig, B: int, seed: int) -> Any:
+    """(x, u, k, draws) of the steps of an episode of B platoons under random states and
+    inputs, the reset's states and draws first (u, k None)."""
+    model = model_of(cfg)
+    rng = np.random.default_rng(seed)
+    n = cfg.n_followers
+    x = np.asarray(cfg.x0) + rng.normal(size=(B, n + 1, 3))
+    yield x, None, None, draw(model, rng, B, step=False)
+    for t in range(cfg.n_steps + 1):  # one step past K: k is clipped there
+        u = np.concatenate([np.zeros((B, 1)), rng.normal(size=(B, n))], axis=1)
+        x = x + 0.1 * rng.normal(size=x.shape)
+        yield x, u, np.minimum(np.full(B, t + 1), cfg.n_steps), draw(model, rng, B)
+
+
+@pytest.mark.parametrize("opts", INFO_OPTIONS, ids=_option_id)
+def test_observe_into_is_observe_fields_on_the_flat_layout(opts: dict[str, Any]) -> None:
+    """observe_into (in place on the sim's flat rows) against observe_fields (new arrays
+    on (B, N, 12)), bit for bit, over an episode."""
+    cfg = paper_random(horizon=1.2, dt=0.1, tau=(0.5, 0.3, 0.7, 0.5), **opts)
+    model = model_of(cfg)
+    B, n1 = 4, cfg.n_followers + 1
+    steps = _episode(cfg, B, 3)
+    x, _, _, d0 = next(steps)
+    info = init(model, x, d0)
+    state = sim.init(model, x)
+    rng = np.random.default_rng(4)
+    for x, u, k, d in steps:
+        info = information.step(model, info, x, u, k, d)
+        state = state._replace(x=x, k=k, u_prev=u)
+        _, flat = sim.step_observe(model, state, rng.normal(size=(B, n1 - 1)))
+        F = flat.reshape(flat.shape[0], B, n1)[:, :, :-1].transpose(1, 2, 0).copy()
+        into = information.observe_into(model, state.x, state.k, info, flat.copy())
+        want = into.reshape(into.shape[0], B, n1)[:, :, :-1].transpose(1, 2, 0)
+        got = information.observe_fields(model, state.x, state.k, info, F)
+        assert got.shape == (B, n1 - 1, information.obs_dim(cfg))
+        assert got.tobytes() == np.ascontiguousarray(want).tobytes()
+
+
+@pytest.mark.parametrize("opts", INFO_OPTIONS, ids=_option_id)
+def test_functions_give_numpy_and_jax_the_same_results(opts: dict[str, Any]) -> None:
+    """init, step, observe_fields and info_columns on jax.numpy float64 arrays against
+    the same calls on numpy arrays, on the same draws, over an episode: on a batch with
+    the numpy model, and per platoon, jitted, with the JAX env's traced constants
+    (platoon_env.jax.imperfect.info_params). The same values: floats to 1e-14
+    relative, counters and flags exactly."""
+    jax = pytest.importorskip("jax")
+    jnp = jax.numpy
+    from platoon_env.jax.imperfect import info_params
+    from platoon_env.jax.params import make_params, static_of
+
+    old = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    try:
+        cfg = paper_random(horizon=1.2, dt=0.1, tau=(0.5, 0.3, 0.7, 0.5), **opts)
+        model = model_of(cfg)
+        jmodel = info_params(static_of(cfg), make_params(cfg))
+        B, n = 3, cfg.n_followers
+        L = 1 if cfg.topology == "predecessor" else 2
+
+        def on_jax(d: information.Draws, b: Any = slice(None)) -> information.Draws:
+            """The draws as JAX arrays (zeros where numpy draws nothing: the JAX env's
+            draws always exist), of platoon b or all."""
+            loss = np.zeros((B, n, L)) if d.loss is None else d.loss
+            noise = np.zeros((B, n, 3)) if d.noise is None else d.noise
+            return information.Draws(jnp.asarray(loss[b]), jnp.asarray(noise[b]))
+
+        def same(got: Any, want: Any) -> None:
+            got, want = np.asarray(got), np.asarray(want)
+            assert got.shape == want.shape
+            if want.dtype.kind == "f":
+                np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-14)
+            else:
+                np.testing.assert_array_equal(got, want)
+
+        jstep = jax.jit(lambda i, x, u, k, d: information.step(jmodel, i, x, u, k, d))
+        jobserve = jax.jit(lambda x, k, i, F: information.observe_fields(jmodel, x, k, i, F))
+        rng = np.random.default_rng(6)
+        steps = _episode(cfg, B, 5)
+        x, _, _, d0 = next(steps)
+        info = init(model, x, d0)
+        batch = init(model, jnp.asarray(x), on_jax(d0))
+        one = [init(jmodel, jnp.asarray(x[b]), on_jax(d0, b)) for b in range(B)]
+        for x, u, k, d in steps:
+            info = information.step(model, info, x, u, k, d)
+            batch = information.step(model, batch, jnp.asarray(x), jnp.asarray(u),
+                                     jnp.asarray(k), on_jax(d))
+            F = rng.normal(size=(B, n, 12))
+            fields = information.observe_fields(model, x, k, info, F)
+            cols = information.info_columns(model, info, k)
+            for got, want in zip(batch, info, strict=True):
+                same(got, want)
+            same(information.observe_fields(model, jnp.asarray(x), jnp.asarray(k), batch,
+                                            jnp.asarray(F)), fields)
+            for b in range(B):
+                kb = jnp.asarray(k[b], jnp.int32)
+                one[b] = jstep(one[b], jnp.asarray(x[b]), jnp.asarray(u[b]), kb, on_jax(d, b))
+                for got, want in zip(one[b], info, strict=True):
+                    same(got, want[b])
+                same(jobserve(jnp.asarray(x[b]), kb, one[b], jnp.asarray(F[b])), fields[b])
+                jcols = information.info_columns(jmodel, one[b], kb)
+                assert list(jcols) == list(cols) == list(INFO_KEYS)
+                for key in cols:
+                    same(jcols[key], cols[key][b])
+    finally:
+        jax.config.update("jax_enable_x64", old)

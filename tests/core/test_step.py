@@ -338,3 +338,22 @@ def test_reference_penalty_and_terminal_terms_by_hand() -> None:
     assert paid[0] == 2.5 and not any(paid[1:])  # entered once, then stayed inside
     gap = state.x[0, 0] - state.x[1, 0]
     assert gap < cfg.safe_distance[0]  # type: ignore[index]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_sim_free_errors_is_the_reference_free_response(seed: int) -> None:
+    """sim.free_errors (the fused form on the sim's flat rows, another association of
+    the same sums) against step.free_errors, to RTOL of the summed terms' scale,
+    for platoons at different steps, shared and distinct lags, up to and past K."""
+    rng = np.random.default_rng([seed, 11])
+    for ca in ("off", "terminal"):
+        cfg = _random_config(rng, "absolute", ca, "shaped")
+        model = model_of(cfg)
+        B = 5
+        x = np.repeat(cfg.x0[None], B, axis=0) + rng.standard_normal(
+            (B, cfg.n_followers + 1, 3))
+        k = rng.integers(0, cfg.n_steps + 2, B)
+        want = ref.free_errors(model, ref.State(x, k))
+        # the summed terms p + s v + c0 a, c0 <= tau s <= T, are at most this large
+        scale = (1.0 + 2.0 * cfg.horizon) * np.abs(x).max()
+        _assert_close(sim.free_errors(model, x, k), want, scale, "free response")

@@ -63,12 +63,10 @@ def _config(i: int, effort: str, ca: str, reward: str) -> PlatoonConfig:
 
 
 def _draws(d: information.Draws, static) -> tuple[jnp.ndarray, jnp.ndarray]:
-    from platoon_env.jax.imperfect import Draws
-
     n, L = static.n_followers, static.n_links
     loss = np.zeros((n, L)) if d.loss is None else d.loss[0]
     noise = np.zeros((n, 3)) if d.noise is None else d.noise[0]
-    return Draws(jnp.asarray(loss), jnp.asarray(noise))
+    return information.Draws(jnp.asarray(loss), jnp.asarray(noise))
 
 
 def _close(name: str, got, want, worst: dict[str, float]) -> None:
@@ -224,11 +222,11 @@ def test_initial_state_statistics_match_the_numpy_sampler():
 def test_information_draws_statistics():
     """The JAX env's own draws: losses at rate p, noise of std sigma."""
     from platoon_env.jax import make_env
-    from platoon_env.jax.imperfect import draw
+    from platoon_env.jax.imperfect import key_draws
 
     cfg = paper_example(packet_loss=0.3, sensor_noise=(0.2, 0.1, 0.05))
     jenv = make_env(cfg)
-    d = jax.vmap(lambda k: draw(jenv.static, k, jnp.float64))(
+    d = jax.vmap(lambda k: key_draws(jenv.static, k, jnp.float64))(
         jax.random.split(jax.random.PRNGKey(1), 20000))
     assert abs(float((d.loss < 0.3).mean()) - 0.3) < 0.01
     np.testing.assert_allclose(np.asarray(d.noise).std(axis=(0, 1)), 1.0, rtol=0.02)
