@@ -231,15 +231,19 @@ def reward(model: StepModel, state: State, next_state: State, increment: PIIncre
 
     "terminal" reward mode: -(J_i(k+1) - J_i(k)), so the return is -J_i. "shaped": the
     terms paid at T move into the potential, r = -(running increment) + Phi(k+1) - Phi(k),
-    so the return is -J_i - Phi(0) (Ng, Harada & Russell 1999, gamma = 1).
+    so the return is -J_i - Phi(0) (Ng, Harada & Russell 1999, gamma = 1). Either is
+    divided by ``config.reward_scale`` (the rewards' unit).
     """
     cfg = model.config
     running = increment.effort + increment.penalty
     if cfg.collision_avoidance == "running":
         running = running + increment.collision
     if cfg.reward_mode == "shaped":
-        return -running + potential(model, next_state) - potential(model, state)
-    at_end = increment.terminal
-    if cfg.collision_avoidance == "terminal":
-        at_end = at_end + increment.collision
-    return -(running + at_end)
+        r = -running + potential(model, next_state) - potential(model, state)
+    else:
+        at_end = increment.terminal
+        if cfg.collision_avoidance == "terminal":
+            at_end = at_end + increment.collision
+        r = -(running + at_end)
+    # the rewards' unit: the return is -J_i / reward_scale (info["pi"] stays J_i)
+    return r if cfg.reward_scale == 1.0 else r / cfg.reward_scale

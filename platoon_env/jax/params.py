@@ -55,6 +55,7 @@ class Static(NamedTuple):
     source: tuple[int, ...]  # (N,) the remote vehicle of each follower
     same_link: tuple[bool, ...]  # (N,) the remote vehicle is the predecessor
     obs_dim: int  # 12, or 16 with a topology
+    reward_scale: float = 1.0  # the rewards' unit (PlatoonConfig.reward_scale)
 
 
 class EnvParams(NamedTuple):
@@ -97,7 +98,7 @@ def static_of(config: PlatoonConfig) -> Static:
         delay=im.delay, noisy=im.noisy, lossy=im.loss > 0, n_links=im.n_links,
         n_channels=im.n_channels, source=tuple(int(j) for j in im.source),
         same_link=tuple(bool(b) for b in im.same_link),
-        obs_dim=12 + 4 * (im.n_links - 1),
+        obs_dim=12 + 4 * (im.n_links - 1), reward_scale=float(config.reward_scale),
     )
 
 

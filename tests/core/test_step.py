@@ -64,6 +64,7 @@ def _random_config(rng: np.random.Generator, effort: str, ca: str, reward_mode: 
         v2v_delay=int(rng.integers(0, 3)),
         packet_loss=float(rng.choice([0.0, 0.3])),
         topology=str(rng.choice(TOPOLOGIES)),  # type: ignore[arg-type]
+        reward_scale=1.0 if rng.random() < 0.5 else float(rng.uniform(0.5, 400.0)),
     )
 
 

@@ -59,7 +59,8 @@ def _config(i: int, effort: str, ca: str, reward: str) -> PlatoonConfig:
         action_scale="normalized" if i % 2 else "absolute", u_max=6.0,
         terminate_on_collision=bool(i % 3 == 1), collision_penalty=0.0 if i % 4 else 2.0,
         tau=(0.5, 0.3, 0.7, 0.5) if i % 5 == 2 else 0.5,
-        leader_accel=tuple(np.linspace(-1, 1, 12)) if i % 2 == 0 else None, **info)
+        leader_accel=tuple(np.linspace(-1, 1, 12)) if i % 2 == 0 else None,
+        reward_scale=100.0 if i % 3 == 2 else 1.0, **info)
 
 
 def _draws(d: information.Draws, static) -> tuple[jnp.ndarray, jnp.ndarray]:
