@@ -8,7 +8,7 @@ the ``Agg`` backend unless one is already chosen).
   free response and along integrated trajectories (the paper's Fig. 4), from
   :func:`collision_risk_curves`;
 * :func:`plot_pi_bars`: per-vehicle PI bars of a table; :func:`write_plots` all of them
-  for the rollouts an evaluation kept.
+  for the rollouts an evaluation kept (:func:`plot_jobs` lists them as independent jobs).
 """
 
 from __future__ import annotations
@@ -30,9 +30,12 @@ from platoon_env.core.model import model_of
 __all__ = [
     "RISK_PANEL_PREFERENCE",
     "collision_risk_curves",
+    "load_pyplot",
     "plot_collision_risk",
     "plot_pi_bars",
+    "plot_jobs",
     "plot_rollout",
+    "run_plot_job",
     "write_plots",
 ]
 
@@ -42,6 +45,12 @@ F64 = NDArray[np.float64]
 #: collision-risk figure: the shipped agent (``platoon_env.zoo.specs.SHIPPED_POLICY``),
 #: the exact equilibrium, Theorem 1.
 RISK_PANEL_PREFERENCE = ("ppo_shipped", "nash_discrete", "paper_nash")
+
+
+def load_pyplot() -> Any:
+    """``matplotlib.pyplot``, imported as the plot functions import it (e.g. once
+    before forking processes that draw)."""
+    return _pyplot()
 
 
 def _pyplot() -> Any:
@@ -221,6 +230,11 @@ def plot_pi_bars(table: EvaluationTable, path: str | os.PathLike[str],
     return out
 
 
+#: One figure of :func:`write_plots`: the name of a plot function of this module, its
+#: positional and keyword arguments (plain data, so a job can run in another process).
+PlotJob = tuple[str, tuple[Any, ...], dict[str, Any]]
+
+
 def write_plots(
     rollouts: Mapping[tuple[str, str], Sequence[Rollout]],
     out_dir: str | os.PathLike[str],
@@ -230,27 +244,51 @@ def write_plots(
     (``<scenario>__<policy>.png``); for every scenario, the collision-risk function of
     that episode's initial state with the policies' integrated risks
     (``<scenario>__collision_risk.png``) and, given the table, the per-vehicle PI bars
-    (``<scenario>__pi.png``)."""
+    (``<scenario>__pi.png``). The figures are those of :func:`plot_jobs`, in its order."""
+    return [run_plot_job(job) for job in plot_jobs(rollouts, out_dir, table)]
+
+
+def plot_jobs(
+    rollouts: Mapping[tuple[str, str], Sequence[Rollout]],
+    out_dir: str | os.PathLike[str],
+    table: EvaluationTable | None = None,
+) -> list[PlotJob]:
+    """The figures :func:`write_plots` draws, as independent jobs (:func:`run_plot_job`),
+    so that a caller can draw them in parallel."""
     out = Path(out_dir)
-    paths: list[Path] = []
+    jobs: list[PlotJob] = []
     by_scenario: dict[str, dict[str, Rollout]] = {}
     for (label, scen), eps in rollouts.items():
         if not eps:
             continue
         r = eps[0]
-        paths.append(plot_rollout(r, out / f"{_safe(scen)}__{_safe(label)}.png"))
+        jobs.append(("plot_rollout", (r, out / f"{_safe(scen)}__{_safe(label)}.png"), {}))
         by_scenario.setdefault(scen, {})[label] = r
     for scen, rs in by_scenario.items():
         first = next(iter(rs.values()))
         preferred = [k for k in RISK_PANEL_PREFERENCE if k in rs]
         order = preferred + [k for k in rs if k not in preferred]
         shown = {k: rs[k] for k in order[:3]}
-        paths.append(plot_collision_risk(first.config, first.x[0],
-                                         out / f"{_safe(scen)}__collision_risk.png",
-                                         rollouts=shown))
+        jobs.append(("plot_collision_risk",
+                     (first.config, first.x[0], out / f"{_safe(scen)}__collision_risk.png"),
+                     {"rollouts": shown}))
         if table is not None:
-            paths.append(plot_pi_bars(table, out / f"{_safe(scen)}__pi.png", scenario=scen))
-    return paths
+            jobs.append(("plot_pi_bars", (table, out / f"{_safe(scen)}__pi.png"),
+                         {"scenario": scen}))
+    return jobs
+
+
+def run_plot_job(job: PlotJob) -> Path:
+    """Draw one figure of :func:`plot_jobs`; returns its path."""
+    name, args, kwargs = job
+    if name not in _PLOT_FUNCTIONS:
+        raise ValueError(f"unknown plot function {name!r}; expected one of {_PLOT_FUNCTIONS}")
+    # looked up at call time, so the module's current function draws it
+    fn = globals()[name]
+    return fn(*args, **kwargs)  # type: ignore[no-any-return]
+
+
+_PLOT_FUNCTIONS = ("plot_rollout", "plot_collision_risk", "plot_pi_bars")
 
 
 def _safe(name: str) -> str:

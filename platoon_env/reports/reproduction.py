@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing
 import os
 import secrets
 import shutil
@@ -19,7 +20,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,6 +119,7 @@ def reproduce(
     nashconv: bool = True,
     include_rl: bool = True,
     quiet: bool = False,
+    workers: int | None = None,
 ) -> ReproduceResult:
     """Run the main job and write ``out/report.md``, figures and tables.
 
@@ -132,16 +134,22 @@ def reproduce(
         nashconv: compute NashConv for every row.
         include_rl: add the shipped PPO agent when the ``rl`` extra is installed.
         quiet: no progress output.
+        workers: processes that compute the comparison tables and draw their figures
+            beside the main process (default: 2, or 0 on a 1-CPU machine; 0: all in
+            this process). The report is the same for every value.
     """
     final = Path(out)
     if n_random < 0:
         raise ValueError(f"n_random must be >= 0, got {n_random}")
+    if workers is not None and workers < 0:
+        raise ValueError(f"workers must be >= 0, got {workers}")
     problem = check_report_folder(final)
     if problem is not None:  # before a minute of work, not after it
         raise OutputLocationError(problem)
     with staged_folder(final) as work:
-        return _run(final, work, n_random=n_random, dt=dt, nashconv=nashconv,
-                    include_rl=include_rl, quiet=quiet)
+        with _Pool(_default_workers() if workers is None else workers) as pool:
+            return _run(final, work, pool, n_random=n_random, dt=dt, nashconv=nashconv,
+                        include_rl=include_rl, quiet=quiet)
 
 
 #: What a report folder holds: files by glob pattern, and its one subfolder.
@@ -264,11 +272,127 @@ def _publish(work: Path, final: Path) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
+# ---------------------------------------------------------------- parallel parts
+def _default_workers() -> int:
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    return 2 if cpus > 1 else 0
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group: the main process alone handles it (it
+    # ends the workers), so a worker never dies half-way with a task unanswered
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[str, Any]:
+    """Run one task in a worker; a KeyboardInterrupt (or SystemExit) comes back as a
+    value, since the pool's workers pass on only ``Exception``."""
+    try:
+        return "ok", fn(*args)
+    except Exception:
+        raise
+    except BaseException as exc:
+        return "base", type(exc).__name__
+
+
+class _Done:
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+    def get(self) -> tuple[str, Any]:
+        return "ok", self.value
+
+
+class _Task:
+    """A result of :class:`_Pool`: computed in a worker, or here when asked for."""
+
+    def __init__(self, fn: Callable[..., Any], args: tuple[Any, ...], pending: Any) -> None:
+        self._fn, self._args, self._pending = fn, args, pending
+
+    def result(self) -> Any:
+        if self._pending is None:
+            self._pending = _Done(self._fn(*self._args))
+        kind, value = self._pending.get()
+        if kind == "base":
+            if value == "KeyboardInterrupt":
+                raise KeyboardInterrupt
+            raise RuntimeError(f"a worker of the main job ended with {value}")
+        return value
+
+
+class _Pool:
+    """Worker processes for the independent parts of the job (``n`` = 0: none, every
+    task runs in this process when its result is asked for). Each task is a pure
+    function of its arguments, so where it runs changes no number. Leaving the block
+    by an exception (Ctrl-C included) ends the workers before the staging folder they
+    write into is removed."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._pool: Any = None
+
+    def __enter__(self) -> _Pool:
+        if self.n > 0:
+            methods = multiprocessing.get_all_start_methods()
+            # fork: the workers start with the modules already imported
+            ctx = multiprocessing.get_context("fork" if "fork" in methods else None)
+            self._pool = ctx.Pool(self.n, initializer=_worker_init)
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if self._pool is None:
+            return
+        if exc_type is None:
+            self._pool.close()
+        else:
+            self._pool.terminate()
+        self._pool.join()
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> _Task:
+        pending = None if self._pool is None else self._pool.apply_async(_call, (fn, args))
+        return _Task(fn, args, pending)
+
+
+def _evaluate_cell(policy: str, config: PlatoonConfig, seeds: list[int | None],
+                   nashconv: bool, keep: bool) -> tuple[ev.EvaluationTable, list[Rollout]]:
+    """One policy on one scenario: a table of one row, and its episodes if ``keep``."""
+    rolls: dict[tuple[str, str], list[Rollout]] = {}
+    table = evaluate([policy], [config], seeds=seeds, nashconv=nashconv,
+                     rollouts=rolls if keep else None)
+    return table, next(iter(rolls.values()), [])
+
+
+def _cell_cost(policy: str, config: PlatoonConfig, n_seeds: int) -> float:
+    """A rough relative cost of a cell, to start the longest first (the order changes
+    no result, only how evenly the workers are loaded)."""
+    heavy = {"collision_nash_running": 8.0, "nash_discrete_absolute_cl": 3.0,
+             SHIPPED_POLICY: 2.0, "nash_discrete_terminal_ca_absolute": 1.5}
+    return heavy.get(policy, 1.0) * n_seeds * (config.n_steps + 200)
+
+
+def _merge_tables(cells: list[ev.EvaluationTable], seeds: list[int | None],
+                  nashconv: bool, created: str) -> ev.EvaluationTable:
+    """The table ``evaluate(policies, scenarios, seeds)`` makes, from its cells in its
+    order (scenario by scenario, policy by policy)."""
+    table = ev.EvaluationTable(meta={"seeds": seeds, "scenarios": {}, "nashconv": nashconv,
+                                     "created": created})
+    for cell in cells:
+        table.meta["scenarios"].update(cell.meta["scenarios"])
+        table.rows.extend(cell.rows)
+        table.episodes.extend(cell.episodes)
+    return table
+
+
 def _run(
-    final: Path, out: Path, *, n_random: int, dt: float, nashconv: bool, include_rl: bool,
-    quiet: bool,
+    final: Path, out: Path, pool: _Pool, *, n_random: int, dt: float, nashconv: bool,
+    include_rl: bool, quiet: bool,
 ) -> ReproduceResult:
-    """The main job, writing into ``out`` (the staging folder) the report of ``final``."""
+    """The main job, writing into ``out`` (the staging folder) the report of ``final``.
+    The comparison tables (step 4), one task per policy and scenario, start first in
+    ``pool`` and run while this process checks the paper's claims (steps 1-3)."""
     from baselines import make_baseline
 
     t_start = time.perf_counter()
@@ -277,6 +401,27 @@ def _run(
     numbers: dict[str, Any] = {}
     cfg = paper_example(dt=dt)
     cfg_ca = cfg.replace(collision_avoidance="terminal", name="paper_example_ca")
+    cfg_run = cfg.replace(collision_avoidance="running", name="paper_example_ca_running")
+
+    policies: list[Any] = list(MAIN_POLICIES)
+    if include_rl and SHIPPED_POLICY in default_policies(include_rl=True):
+        policies.append(SHIPPED_POLICY)
+    groups: list[tuple[str, list[PlatoonConfig], list[int | None], bool]] = [
+        ("paper_example", [cfg, cfg_ca, cfg_run], [None], True)]
+    if n_random > 0:
+        groups.append(("paper_random", [paper_random()], list(range(n_random)), False))
+    cells: dict[tuple[str, str], _Task] = {}
+    todo = []
+    for _, scenarios, seeds, keep in groups:
+        for c in scenarios:
+            case_seeds = seeds if c.random_init else [None]
+            todo += [(_cell_cost(p, c, len(case_seeds)), c.name, p, c, case_seeds, keep)
+                     for p in policies]
+    if pool.n > 0:
+        plots.load_pyplot()  # imported once here, not in every worker
+    created = time.strftime("%Y-%m-%d %H:%M:%S")
+    for _, name, p, c, case_seeds, keep in sorted(todo, key=lambda t: -t[0]):
+        cells[(name, p)] = pool.submit(_evaluate_cell, p, c, case_seeds, nashconv, keep)
 
     # ------------------------------------------------ 1. the game without CA (Fig. 2)
     _log("[1/5] Theorem 1 on the paper example: published eq. (traj) vs the env", quiet)
@@ -462,22 +607,26 @@ def _run(
     # ------------------------------------------------ 4. comparison tables
     _log("[4/5] comparison of every controller (paper example, with CA, random starts)",
          quiet)
-    policies: list[Any] = list(MAIN_POLICIES)
-    if include_rl and SHIPPED_POLICY in default_policies(include_rl=True):
-        policies.append(SHIPPED_POLICY)
     tables: dict[str, ev.EvaluationTable] = {}
     rolls: dict[tuple[str, str], list[Rollout]] = {}
-    cfg_run = cfg.replace(collision_avoidance="running", name="paper_example_ca_running")
-    tables["paper_example"] = evaluate(policies, [cfg, cfg_ca, cfg_run], seeds=[None],
-                                          nashconv=nashconv, progress=not quiet,
-                                          rollouts=rolls)
-    if n_random > 0:
-        tables["paper_random"] = evaluate(policies, [paper_random()],
-                                             seeds=range(n_random), nashconv=nashconv,
-                                             progress=not quiet)
+    drawn: list[_Task] = []
+    for name, scenarios, seeds, keep in groups:
+        cell_tables: list[ev.EvaluationTable] = []
+        for c in scenarios:
+            for p in policies:
+                cell, kept = cells[(c.name, p)].result()
+                cell_tables.append(cell)
+                if keep:
+                    rolls[(cell.rows[0]["policy"], c.name)] = kept
+                if not quiet:
+                    print(ev._progress_line(cell.rows[0]), flush=True)
+        tables[name] = _merge_tables(cell_tables, seeds, nashconv, created)
+        if name == "paper_example":
+            drawn += [pool.submit(plots.run_plot_job, job)
+                      for job in plots.plot_jobs(rolls, out / "rollouts", tables[name])]
     for name, table in tables.items():
         ev.write_tables(table, out, stem=f"comparison_{name}")
-    figs.extend(plots.write_plots(rolls, out / "rollouts", tables["paper_example"]))
+    figs.extend(task.result() for task in drawn)
 
     # ------------------------------------------------ 5. the report
     _log("[5/5] writing the report", quiet)
