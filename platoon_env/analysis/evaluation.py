@@ -167,7 +167,8 @@ def _make(spec: Any, config: PlatoonConfig) -> Policy:
 
 # ---------------------------------------------------------------------- NashConv
 def nash_conv_summary(
-    config: PlatoonConfig, policy: Policy, seeds: Sequence[int | None]
+    config: PlatoonConfig, policy: Policy, seeds: Sequence[int | None],
+    rollouts: Sequence[Rollout] | None = None,
 ) -> dict[str, Any]:
     """NashConv of ``policy`` on ``config`` over ``seeds``, from
     ``platoon_env.analysis.nashconv.nash_conv`` (exact closed form for the quadratic PI, numerical
@@ -175,11 +176,14 @@ def nash_conv_summary(
 
     Returns ``{"nash_conv": mean over seeds, "gains": (N,) mean per-vehicle gains,
     "per_seed": (S,) list, "relative": mean NashConv / sum_i J_i, "numerical": bool,
-    "method": str, "seconds": float}``.
+    "method": str, "seconds": float}``. ``rollouts``: the policy's episodes on the seeds,
+    reused when ``config`` is its own game config (``nash_conv``'s ``rollouts``).
     """
+    from platoon_env.analysis.nashconv import game_config
     from platoon_env.analysis.nashconv import nash_conv as _nash_conv
 
-    res = _nash_conv(config, policy, seeds=list(seeds))
+    reuse = rollouts is not None and game_config(config) == config
+    res = _nash_conv(config, policy, seeds=list(seeds), rollouts=rollouts if reuse else None)
     return {
         "nash_conv": float(res.mean),
         "gains": np.asarray(res.gains, dtype=float).mean(axis=0).tolist(),
@@ -287,7 +291,6 @@ def evaluate(
         for entry in policies:
             label, spec = entry if isinstance(entry, tuple) else (_label(entry), entry)
             row = _evaluate_one(table, label, spec, sname, cfg, case_seeds, nashconv=nashconv,
-                                keep=keep_rollouts or rollouts is not None,
                                 rollouts=rollouts)
             table.rows.append(row)
             if progress:
@@ -304,14 +307,13 @@ def _evaluate_one(
     case_seeds: list[int | None],
     *,
     nashconv: bool,
-    keep: bool,
     rollouts: dict[tuple[str, str], list[Rollout]] | None,
 ) -> dict[str, Any]:
     """The row of one policy on one scenario; its episodes go into ``table.episodes``.
     A policy that raises (construction, reset or act) gives an error row instead."""
     t0 = time.perf_counter()
     eps: list[dict[str, Any]] = []
-    kept: list[Rollout] = []
+    kept: list[Rollout] = []  # every episode: NashConv reuses them
     seed: int | None = None
     stage = "construction"
     try:
@@ -322,8 +324,7 @@ def _evaluate_one(
             m = episode_metrics(r)
             eps.append(m)
             table.episodes.append({"policy": label, "scenario": sname, "seed": seed, **m})
-            if keep:
-                kept.append(r)
+            kept.append(r)
     except Exception as exc:  # the row says so; the rest of the table is produced
         if rollouts is not None:
             rollouts[(label, sname)] = kept
@@ -336,7 +337,7 @@ def _evaluate_one(
     row = _aggregate(label, sname, eps, cfg.n_followers)
     if nashconv:
         try:
-            nc = nash_conv_summary(cfg, policy, case_seeds)
+            nc = nash_conv_summary(cfg, policy, case_seeds, rollouts=kept)
         except Exception as exc:  # the metrics stand; NashConv is reported missing
             _nan_nash_conv(row, cfg.n_followers)
             row.update(_error_columns(exc, "nash_conv", None))

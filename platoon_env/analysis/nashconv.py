@@ -19,7 +19,7 @@ excluded; episodes are rolled out with ``terminate_on_collision=False``.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -104,19 +104,27 @@ def nash_conv(
     collision_avoidance: str | None = None,
     keep_rollouts: bool = False,
     maxiter: int = 3000,
+    rollouts: Sequence[Rollout] | None = None,
 ) -> NashConvResult:
     """Exploitability of ``joint_policy`` (a :class:`~platoon_env.analysis.rollout.Policy`) in the
     discretised game of ``config`` (effort and collision term overridable), averaged over
-    ``seeds`` of the env's initial-state draw."""
+    ``seeds`` of the env's initial-state draw.
+
+    ``rollouts``: the policy's episodes on the game's config (:func:`game_config`), one
+    per seed in order, when the caller has them already (e.g. an evaluation on a config
+    that is its own game config); they are used instead of rolling the policy out again,
+    which gives the same numbers for a policy whose episodes depend only on the seed."""
     cfg = game_config(config, effort, collision_avoidance)
     start = time.perf_counter()
     seeds = tuple(seeds)
     if not seeds:
         raise ValueError("seeds must hold at least one seed (an int or None), got none")
+    if rollouts is not None:
+        _check_rollouts(cfg, seeds, rollouts)
     pis, brs, conv, umax, clip, rolls = [], [], [], [], [], []
     br: BestResponse | None = None
-    for seed in seeds:
-        r = rollout(cfg, joint_policy, seed)
+    for s, seed in enumerate(seeds):
+        r = rollout(cfg, joint_policy, seed) if rollouts is None else rollouts[s]
         if not r.complete:  # cannot happen: game_config never terminates early
             raise RuntimeError(f"episode ended after {r.u.shape[0]} of {cfg.n_steps} steps")
         br = best_response(cfg, r.x[0], r.u, x=r.x, maxiter=maxiter)
@@ -136,3 +144,19 @@ def nash_conv(
         policy_clipped=np.array(clip), seconds=time.perf_counter() - start,
         rollouts=tuple(rolls),
     )
+
+
+def _check_rollouts(cfg: PlatoonConfig, seeds: tuple[int | None, ...],
+                    rollouts: Sequence[Rollout]) -> None:
+    """Refuse episodes that are not the ones :func:`nash_conv` would roll out."""
+    if len(rollouts) != len(seeds):
+        raise ValueError(f"rollouts holds {len(rollouts)} episodes for {len(seeds)} seeds")
+    for seed, r in zip(seeds, rollouts, strict=True):
+        if r.seed != seed:
+            raise ValueError(f"rollouts: an episode of seed {r.seed!r} where seed {seed!r} "
+                             "goes (one episode per seed, in the order of seeds)")
+        if r.config != cfg:
+            raise ValueError(f"rollouts: the episode of seed {seed!r} is of config "
+                             f"{r.config.name!r}, not of the game's config (game_config: no "
+                             "collision penalty, no termination, the effort and collision "
+                             "term asked for)")
