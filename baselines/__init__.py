@@ -11,7 +11,7 @@ Example::
 
     from platoon_env import PlatoonParallelEnv, paper_example
     from platoon_env.analysis.nashconv import nash_conv
-    from baselines import make_baseline
+    from platoon_env.baselines import make_baseline
 
     config = paper_example()
     policy = make_baseline("nash_discrete", config)
@@ -25,18 +25,30 @@ Example::
 
 from __future__ import annotations
 
-from baselines.base import AnalyticPolicy, BaselinePolicy, PlanPolicy, Policy
-from baselines.classical import (
+if __name__ == "baselines":  # the 0.1 top-level name, found from a checkout
+    import sys as _sys
+    import warnings as _warnings
+
+    import platoon_env.baselines as _package
+
+    _warnings.warn("the package 'baselines' is 'platoon_env.baselines' since platoon_env 0.2 "
+                   "(a wheel installs no top-level 'baselines'); the old name goes in the next "
+                   "release", DeprecationWarning, stacklevel=2)
+    # one module under both names: its submodules follow (platoon_env._deprecated)
+    _sys.modules["baselines"] = _package
+
+from platoon_env.baselines.base import AnalyticPolicy, BaselinePolicy, PlanPolicy, Policy
+from platoon_env.baselines.classical import (
     LinearFeedback,
     ReplayInputs,
     ZeroInput,
     pole_placement_gains,
     string_gain_peak,
 )
-from baselines.nash import ContinuousNash, DiscreteNash, ExactNash, solve_open_loop_nash
-from baselines.paper import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
-from baselines.plan import ExpPlan
-from baselines.registry import BASELINES, available_baselines, make_baseline
+from platoon_env.baselines.nash import ContinuousNash, DiscreteNash, ExactNash, solve_open_loop_nash
+from platoon_env.baselines.paper import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
+from platoon_env.baselines.plan import ExpPlan
+from platoon_env.baselines.registry import BASELINES, available_baselines, make_baseline
 
 __all__ = [
     "BASELINES",

@@ -271,7 +271,7 @@ class BaselinePolicy:
 
 
 class PlanPolicy(BaselinePolicy):
-    """A baseline whose inputs come from an :class:`~baselines.plan.ExpPlan`-like plan
+    """A baseline whose inputs come from an :class:`~platoon_env.baselines.plan.ExpPlan`-like plan
     with an ``inputs(k)`` method; keeps the plan made at reset for predictions."""
 
     def __init__(
@@ -317,7 +317,7 @@ class PlanPolicy(BaselinePolicy):
 
     def predicted_state_at(self, times: F64) -> F64:
         """Continuous-time prediction x(t) (len(times), N+1, 3) of the reset plan, for
-        continuous-time plans (:meth:`baselines.plan.ExpPlan.state_at`)."""
+        continuous-time plans (:meth:`platoon_env.baselines.plan.ExpPlan.state_at`)."""
         plan = self.initial_plan
         if getattr(plan, "time_model", None) != "continuous":
             raise NotImplementedError(

@@ -75,7 +75,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.base import BaselinePolicy
+from platoon_env.baselines.base import BaselinePolicy
 from platoon_env.core import dynamics, game
 from platoon_env.core.config import PlatoonConfig
 
@@ -137,7 +137,7 @@ class LinearFeedback(BaselinePolicy):
         gains: (3,) or (N, 3) (k_p [1/s^2], k_v [1/s], k_a [1]); default: ``design``.
         pole: the pole lam [rad/s] of the designed gains.
         design: ``"lag_compensating"`` (default) or ``"triple_pole"`` (module docstring).
-        precise: see :class:`~baselines.base.BaselinePolicy`.
+        precise: see :class:`~platoon_env.baselines.base.BaselinePolicy`.
     """
 
     name = "linear"
@@ -201,7 +201,7 @@ class CACC(LinearFeedback):
             h > 0: Ploeg's time-gap law with its input filter (module docstring), which
             also needs the vehicle's own v_i and a_i (from the reconstructed state) and
             remembers its last input.
-        precise: see :class:`~baselines.base.BaselinePolicy`.
+        precise: see :class:`~platoon_env.baselines.base.BaselinePolicy`.
 
     The feedforward is the observation's ``predecessor_input`` when the policy reads
     measurements (imperfect information, or ``information="measured"``), else the

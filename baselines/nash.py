@@ -28,8 +28,8 @@ Relative effort: the predecessor's input cancels from vehicle i's problem (choos
 is choosing xi_i), so the optimal xi_i is a dominant strategy. For equal lags it is
 Theorem 1's eq. (sol-xi) and u_i = u_0 - sum_{j<=i} xi_j (eq. notion-u when u_0 = 0):
 **Theorem 1's controller is the exact open-loop Nash equilibrium of the relative-effort
-game, not of the paper's eq. (cost)** (tested: :class:`~baselines.paper.PaperNash` equals
-``ContinuousNash(effort="relative")``).
+game, not of the paper's eq. (cost)** (tested: :class:`~platoon_env.baselines.paper.PaperNash`
+equals ``ContinuousNash(effort="relative")``).
 
 ``time_model="discrete"`` replaces Psi by the discrete gramian (1/dt) sum G G^T of the
 env's zero-order hold: the result is the exact equilibrium of the discretised game the
@@ -48,8 +48,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.base import PlanPolicy
-from baselines.plan import ExpPlan
+from platoon_env.baselines.base import PlanPolicy
+from platoon_env.baselines.plan import ExpPlan
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.model import Model
 from platoon_env.core.terminal_ca import minimize_terminal_ca, quadratic_lambda
@@ -139,9 +139,9 @@ class ExactNash(PlanPolicy):
         collision: ``"off"`` (eq. cost) or ``"terminal"`` (eq. cost-col, numerical
             3-D best responses).
         know_leader: use ``config.leader_accel`` (default) or plan with u_0 = 0.
-        resolve_every, precise: see :class:`~baselines.base.BaselinePolicy`.
+        resolve_every, precise: see :class:`~platoon_env.baselines.base.BaselinePolicy`.
 
-    After ``reset``: ``plan`` (the current :class:`~baselines.plan.ExpPlan`) and
+    After ``reset``: ``plan`` (the current :class:`~platoon_env.baselines.plan.ExpPlan`) and
     ``terminal_error`` (N, 3), the predicted y_i(T) of the reset plan.
     """
 

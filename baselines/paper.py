@@ -26,8 +26,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.base import PlanPolicy
-from baselines.plan import ExpPlan
+from platoon_env.baselines.base import PlanPolicy
+from platoon_env.baselines.plan import ExpPlan
 from platoon_env.core import dynamics, game
 from platoon_env.core.config import PlatoonConfig
 

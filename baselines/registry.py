@@ -16,14 +16,14 @@ closed-loop variant, re-solved from the current state every step (override with
 ``nash_discrete_terminal_ca[_E]``  same with the terminal collision term (numerical 3-D)
 ``nash_continuous_terminal_ca[_E]``  continuous-time counterpart
 ``collision_nash_terminal[_E]``  numerical equilibrium of the terminal-CA game
-                                (``baselines.collision``; = nash_discrete_terminal_ca)
+                                (``platoon_env.baselines.collision``; = nash_discrete_terminal_ca)
 ``collision_nash_running[_E]``  numerical equilibrium of the running-CA game
 ==============================  =======================================================
 
 ``_E`` is ``_absolute`` or ``_relative``; without it the effort is ``config.effort``.
 Keyword arguments go to the constructor (e.g. ``precise=True``, ``know_leader=False``),
 except ``information`` (``"auto"``, ``"measured"`` or ``"true"``), which sets the
-policy's :attr:`~baselines.base.BaselinePolicy.information`: where it reads the state
+policy's :attr:`~platoon_env.baselines.base.BaselinePolicy.information`: where it reads the state
 under imperfect information.
 """
 
@@ -32,10 +32,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from baselines.base import INFORMATION_MODES, BaselinePolicy
-from baselines.classical import CACC, LinearFeedback, ZeroInput
-from baselines.nash import ExactNash
-from baselines.paper import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
+from platoon_env.baselines.base import INFORMATION_MODES, BaselinePolicy
+from platoon_env.baselines.classical import CACC, LinearFeedback, ZeroInput
+from platoon_env.baselines.nash import ExactNash
+from platoon_env.baselines.paper import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
 from platoon_env.core.config import PlatoonConfig
 
 Factory = Callable[..., BaselinePolicy]
@@ -78,10 +78,10 @@ def _registry() -> dict[str, Factory]:
 
 def _collision(mode: str, effort: str | None, safe: bool) -> Factory:
     """The numerical equilibrium of the collision-avoidance game
-    (:class:`baselines.collision.CollisionNash`), imported on first use."""
+    (:class:`platoon_env.baselines.collision.CollisionNash`), imported on first use."""
 
     def make(config: PlatoonConfig, **kw: Any) -> BaselinePolicy:
-        from baselines.collision import CollisionNash
+        from platoon_env.baselines.collision import CollisionNash
 
         eff = kw.pop("effort", None)
         if effort is not None and eff is not None and eff != effort:

@@ -55,10 +55,10 @@ MOVED: dict[str, str] = {
     "platoon_env.cli_args": "platoon_env.cli.args",
     "platoon_env.evaluate_cli": "platoon_env.cli.evaluate",
     "platoon_env.bench.nashconv": "platoon_env.bench.nashconv_speed",
-    "baselines.collision.game": "baselines.collision.problem",
-    "baselines.collision.policy": "baselines.collision.controller",
-    "baselines.collision.report": "platoon_env.reports.collision",
-    "baselines.collision.bench": "platoon_env.bench.collision_solver",
+    "platoon_env.baselines.collision.game": "platoon_env.baselines.collision.problem",
+    "platoon_env.baselines.collision.policy": "platoon_env.baselines.collision.controller",
+    "platoon_env.baselines.collision.report": "platoon_env.reports.collision",
+    "platoon_env.baselines.collision.bench": "platoon_env.bench.collision_solver",
 }
 
 
@@ -83,6 +83,23 @@ class _Alias(importlib.abc.Loader):
         module.__spec__ = self.spec
 
 
+class _CheckoutFinder(importlib.abc.MetaPathFinder):
+    """``baselines.X`` as ``platoon_env.baselines.X`` once ``import baselines`` has bound
+    the old top-level name to ``platoon_env.baselines`` (only a checkout has a
+    ``baselines`` folder of this project on the path; another project's ``baselines``
+    is never touched). First on ``sys.meta_path``, so that the folder's files are not
+    loaded a second time under the old names."""
+
+    def find_spec(self, fullname: str, path: object = None,
+                  target: object = None) -> importlib.machinery.ModuleSpec | None:
+        if not fullname.startswith("baselines."):
+            return None
+        package = sys.modules.get("platoon_env.baselines")
+        if package is None or sys.modules.get("baselines") is not package:
+            return None
+        return importlib.machinery.ModuleSpec(fullname, _Alias("platoon_env." + fullname))
+
+
 class _Finder(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname: str, path: object = None,
                   target: object = None) -> importlib.machinery.ModuleSpec | None:
@@ -96,3 +113,5 @@ def install() -> None:
     """Put the finder on ``sys.meta_path`` once (idempotent)."""
     if not any(isinstance(f, _Finder) for f in sys.meta_path):
         sys.meta_path.append(_Finder())
+    if not any(isinstance(f, _CheckoutFinder) for f in sys.meta_path):
+        sys.meta_path.insert(0, _CheckoutFinder())

@@ -15,10 +15,10 @@ import sys
 
 import numpy as np
 
-from baselines import make_baseline
 from platoon_env import make_config, paper_example, paper_random
 from platoon_env.analysis.nashconv import nash_conv
 from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines import make_baseline
 
 CONFIGS = {"ex": lambda: paper_example(dt=0.1), "rand": lambda: paper_random(dt=0.1),
            "brake": lambda: make_config("leader_braking", dt=0.1)}

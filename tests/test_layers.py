@@ -20,7 +20,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("platoon_env.core",),
     ("platoon_env.envs",),
     ("platoon_env.analysis",),
-    ("baselines",),
+    ("platoon_env.baselines",),
     ("platoon_env.rl",),
     ("platoon_env.jax",),
     ("platoon_env.zoo",),
@@ -39,11 +39,15 @@ ROOT_MODULES = {
 
 
 def _modules() -> dict[str, Path]:
+    """Every module by name; the top-level ``baselines/`` folder is the package
+    ``platoon_env.baselines`` (``platoon_env/baselines`` links to it)."""
     out = {}
-    for pkg in ("platoon_env", "baselines"):
-        for path in sorted((ROOT / pkg).rglob("*.py")):
-            rel = path.relative_to(ROOT).with_suffix("")
-            name = ".".join(rel.parts).removesuffix(".__init__")
+    for folder, pkg in (("platoon_env", "platoon_env"), ("baselines", "platoon_env.baselines")):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            rel = path.relative_to(ROOT / folder).with_suffix("")
+            if rel.parts[0] == "baselines" and folder == "platoon_env":
+                continue  # the link: these are the baselines/ folder's files
+            name = ".".join((pkg, *rel.parts)).removesuffix(".__init__")
             out[name] = path
     return out
 
@@ -82,7 +86,7 @@ def imports_of(module: str) -> list[tuple[int, str]]:
             for a in node.names:
                 sub = f"{base}.{a.name}"
                 out.append((node.lineno, sub if sub in MODULES else base))
-    return [(line, m) for line, m in out if m.split(".")[0] in ("platoon_env", "baselines")]
+    return [(line, m) for line, m in out if m.split(".")[0] == "platoon_env"]
 
 
 def climbing_imports() -> list[str]:
@@ -138,7 +142,7 @@ def test_the_root_is_thin() -> None:
 
 @pytest.mark.parametrize("source, expected", [
     ("from platoon_env.cli.main import main", "platoon_env.cli"),
-    ("from baselines import make_baseline", "baselines"),
+    ("from platoon_env.baselines import make_baseline", "platoon_env.baselines"),
 ])
 def test_layer_of_resolves_prefixes(source: str, expected: str) -> None:
     # the checker itself: a deliberate climb is found, a module in no layer is refused

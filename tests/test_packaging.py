@@ -95,5 +95,8 @@ def test_sdist_and_wheel_build_pass_twine_and_hold_the_assets(tmp_path: Path) ->
     dist_info = f"platoon_env-{platoon_env.__version__}.dist-info"
     assert f"{dist_info}/licenses/LICENSE" in names
     top = {n.split("/")[0] for n in names}
-    # no tests, scripts or docs at top level (baselines may leave for platoon_env.baselines)
-    assert top <= {"platoon_env", "baselines", dist_info}, sorted(top)
+    # no tests, scripts or docs, and no top-level ``baselines`` to shadow another project's:
+    # the baselines/ folder is installed as platoon_env.baselines
+    assert top == {"platoon_env", dist_info}, sorted(top)
+    folder = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "baselines").rglob("*.py"))
+    assert folder and all(f"platoon_env/{f}" in names for f in folder), folder

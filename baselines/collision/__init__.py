@@ -43,7 +43,7 @@ has the derivations, results and API table.
 Example::
 
     from platoon_env import make_config
-    from baselines.collision import CollisionNash, solve_collision_nash
+    from platoon_env.baselines.collision import CollisionNash, solve_collision_nash
 
     cfg = make_config("closing_in", collision_avoidance="running")
     sol = solve_collision_nash(cfg)      # sol.u (K, N), sol.residual, sol.reports
@@ -52,28 +52,28 @@ Example::
 
 from __future__ import annotations
 
-from baselines.collision.certificates import (
+from platoon_env.baselines.collision.certificates import (
     CollisionCertificate,
     ConstrainedBestResponse,
     collision_free_bound,
     constrained_best_response,
 )
-from baselines.collision.controller import CollisionNash, SolutionPlan
-from baselines.collision.independent import (
+from platoon_env.baselines.collision.controller import CollisionNash, SolutionPlan
+from platoon_env.baselines.collision.independent import (
     IndependentNashConv,
     best_response_lbfgs,
     independent_nash_conv,
 )
-from baselines.collision.problem import CollisionNashError, Effort, Mode
-from baselines.collision.safe import SafeNashSolution, solve_safe_nash
-from baselines.collision.solve import (
+from platoon_env.baselines.collision.problem import CollisionNashError, Effort, Mode
+from platoon_env.baselines.collision.safe import SafeNashSolution, solve_safe_nash
+from platoon_env.baselines.collision.solve import (
     CollisionNashSolution,
     VehicleReport,
     first_order_residual,
     pi_of_controls,
     solve_collision_nash,
 )
-from baselines.collision.terminal import TerminalBestResponse, terminal_best_response
+from platoon_env.baselines.collision.terminal import TerminalBestResponse, terminal_best_response
 
 __all__ = [
     "CollisionCertificate",

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
-from baselines.collision.convolution import ConvolutionProblem, convolution_problem
-from baselines.collision.problem import F64
-from baselines.collision.terminal import terminal_best_response
+from platoon_env.baselines.collision.convolution import ConvolutionProblem, convolution_problem
+from platoon_env.baselines.collision.problem import F64
+from platoon_env.baselines.collision.terminal import terminal_best_response
 from platoon_env.core.config import PlatoonConfig
 
 __all__ = [

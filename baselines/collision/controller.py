@@ -9,10 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.base import PlanPolicy
-from baselines.collision.problem import F64
-from baselines.collision.safe import SafeNashSolution, solve_safe_nash
-from baselines.collision.solve import CollisionNashSolution, solve_collision_nash
+from platoon_env.baselines.base import PlanPolicy
+from platoon_env.baselines.collision.problem import F64
+from platoon_env.baselines.collision.safe import SafeNashSolution, solve_safe_nash
+from platoon_env.baselines.collision.solve import CollisionNashSolution, solve_collision_nash
 from platoon_env.core import game
 from platoon_env.core.config import PlatoonConfig
 
@@ -22,7 +22,7 @@ __all__ = ["CollisionNash", "SolutionPlan"]
 @dataclass(frozen=True, eq=False)
 class SolutionPlan:
     """A :class:`CollisionNashSolution` made at step k0, in the plan interface of
-    :class:`baselines.base.PlanPolicy` (inputs, input_table, trajectory, effort,
+    :class:`platoon_env.baselines.base.PlanPolicy` (inputs, input_table, trajectory, effort,
     terminal_error)."""
 
     solution: CollisionNashSolution | SafeNashSolution
@@ -53,7 +53,7 @@ class SolutionPlan:
 
 class CollisionNash(PlanPolicy):
     """The numerical open-loop Nash equilibrium of the collision-avoidance game as a
-    baseline policy (:class:`baselines.base.PlanPolicy` interface).
+    baseline policy (:class:`platoon_env.baselines.base.PlanPolicy` interface).
 
     Open loop (default): solved once at ``reset`` from the env's state.
     Receding horizon (``resolve_every=k``): re-solved every k steps from the current
@@ -75,8 +75,8 @@ class CollisionNash(PlanPolicy):
         safe: play the collision-free equilibrium of :func:`solve_safe_nash` (the same
             PI with each follower's hard constraint gap >= r_i) instead.
         tol: relative tolerance of the first-order residual (residual_i <= tol (1 + S_i),
-            :func:`~baselines.collision.solve.solve_collision_nash`).
-        resolve_every, precise: see :class:`baselines.base.BaselinePolicy`.
+            :func:`~platoon_env.baselines.collision.solve.solve_collision_nash`).
+        resolve_every, precise: see :class:`platoon_env.baselines.base.BaselinePolicy`.
 
     **Action box.** The equilibrium is that of the game without the action box (as for
     ``nash_discrete_terminal_ca`` and every other planning baseline): inputs beyond
@@ -166,7 +166,7 @@ class CollisionNash(PlanPolicy):
         """(N,) steps of the plan made at reset with |u_{i,k}| > u_max, which the env
         clips (and flags in ``info["clipped"]``) as it does for every baseline: the
         equilibrium solved is that of the game without the box (see
-        :attr:`~baselines.collision.solve.CollisionNashSolution.steps_outside_box`)."""
+        :attr:`~platoon_env.baselines.collision.solve.CollisionNashSolution.steps_outside_box`)."""
         u = self.solution.u
         return np.asarray(np.sum(np.abs(u) > self.config.u_max, axis=0), dtype=np.int64)
 

@@ -7,8 +7,8 @@ u_full (K, N+1), leader first), follower i's errors are affine in its inputs u (
 
 (y_free: the errors under u = 0). :class:`ConvolutionProblem` evaluates J_i and its
 gradient (an adjoint by correlation) without any code of the Riccati-Newton solver, so
-the certificates (:mod:`baselines.collision.certificates`) and the independent NashConv
-(:mod:`baselines.collision.independent`) are built on it; long horizons convolve by FFT.
+the certificates (:mod:`platoon_env.baselines.collision.certificates`) and the independent NashConv
+(:mod:`platoon_env.baselines.collision.independent`) are built on it; long horizons convolve by FFT.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
-from baselines.collision.problem import F64, collision_weights
+from platoon_env.baselines.collision.problem import F64, collision_weights
 from platoon_env.core import game
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.model import model_of

@@ -1,9 +1,9 @@
 """An independent best response and NashConv of a realised joint input sequence.
 
 L-BFGS-B on follower i's K inputs, with the convolution form of its PI
-(:mod:`baselines.collision.convolution`: no code shared with the Riccati-Newton solver)
+(:mod:`platoon_env.baselines.collision.convolution`: no code shared with the Riccati-Newton solver)
 and several starts. It measures how far any joint input sequence, an equilibrium of
-:func:`baselines.collision.solve.solve_collision_nash` or a controller's rollout, is
+:func:`platoon_env.baselines.collision.solve.solve_collision_nash` or a controller's rollout, is
 from a Nash equilibrium of the collision-avoidance game (``scripts/collision_report.py``
 reports it beside ``platoon_env.analysis.nashconv.nash_conv``).
 """
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
-from baselines.collision.certificates import collision_free_start
-from baselines.collision.convolution import convolution_problem
-from baselines.collision.problem import F64
+from platoon_env.baselines.collision.certificates import collision_free_start
+from platoon_env.baselines.collision.convolution import convolution_problem
+from platoon_env.baselines.collision.problem import F64
 from platoon_env.core.config import PlatoonConfig
 
 __all__ = ["IndependentNashConv", "best_response_lbfgs", "independent_nash_conv"]

@@ -13,9 +13,9 @@ equilibrium of the quadratic game (mode "off"); with ``global_search`` a forward
 then re-solves each vehicle's best response from several starts (the quadratic and
 terminal-form best responses, a = u_{i-1}, softer/stiffer omega) and keeps the lowest
 local minimum. Global optimality of the K-dim nonconvex problem is *not* certified;
-:func:`baselines.collision.independent.independent_nash_conv` measures it with an
+:func:`platoon_env.baselines.collision.independent.independent_nash_conv` measures it with an
 independent optimiser. The multi-start sweep itself is
-:func:`baselines.collision.solve.solve_collision_nash`'s; this module holds the Newton
+:func:`platoon_env.baselines.collision.solve.solve_collision_nash`'s; this module holds the Newton
 machinery it runs.
 
 Vehicle i's problem in error coordinates (:class:`VehicleBatch`, B of them at once):
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.collision.problem import (
+from platoon_env.baselines.collision.problem import (
     F64,
     CollisionGame,
     CollisionNashError,
@@ -154,7 +154,7 @@ def residual_and_scale(b: VehicleBatch, u: F64, q: F64) -> tuple[F64, F64, F64]:
 
     S being the size of the two terms whose difference is the gradient (the costate
     carries omega |y_K| and the mu-terms of rho_k grad c): converged when residual
-    <= tol (1 + S) (:func:`baselines.collision.problem.within_tolerance`)."""
+    <= tol (1 + S) (:func:`platoon_env.baselines.collision.problem.within_tolerance`)."""
     effort, costate = adjoint_terms(b, u, q)
     grad = np.asarray(effort - costate)
     two_dt = 2.0 * b.dt

@@ -10,15 +10,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.collision.certificates import constrained_best_response
-from baselines.collision.convolution import convolution_problem
-from baselines.collision.newton import (
+from platoon_env.baselines.collision.certificates import constrained_best_response
+from platoon_env.baselines.collision.convolution import convolution_problem
+from platoon_env.baselines.collision.newton import (
     batch_cost,
     newton_best_response,
     rollout_errors,
     vehicle_batch,
 )
-from baselines.collision.problem import (
+from platoon_env.baselines.collision.problem import (
     F64,
     CollisionNashError,
     Effort,
@@ -28,13 +28,13 @@ from baselines.collision.problem import (
     make_game,
     within_tolerance,
 )
-from baselines.collision.solve import (
+from platoon_env.baselines.collision.solve import (
     CollisionNashSolution,
     pi_of_controls,
     solve_collision_nash,
     stationarity_residuals,
 )
-from baselines.collision.terminal import vehicle_terminal_response
+from platoon_env.baselines.collision.terminal import vehicle_terminal_response
 from platoon_env.core import game
 from platoon_env.core.config import PlatoonConfig
 

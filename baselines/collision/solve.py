@@ -8,12 +8,12 @@ delta_i(k) = x_{i-1}(k+1) - Ad_i x_{i-1}(k) (Ad_i d_hat = d_hat) makes it a
 discrete-time optimal control problem in y_i with affine dynamics.
 
 The terminal form (and mode ``"off"``, the quadratic game) is solved by one sweep of
-exact 3-dim best responses (:mod:`baselines.collision.terminal`); the running form by
-block-Jacobi Riccati-Newton (:mod:`baselines.collision.newton`) from the quadratic
+exact 3-dim best responses (:mod:`platoon_env.baselines.collision.terminal`); the running form by
+block-Jacobi Riccati-Newton (:mod:`platoon_env.baselines.collision.newton`) from the quadratic
 game's equilibrium, then, with ``global_search``, a forward sweep that re-solves each
 vehicle's best response from several starts (the quadratic and terminal-form best
 responses, a = u_{i-1}, softer/stiffer omega, the collision-free start of
-:func:`baselines.collision.certificates.collision_free_start`) and keeps the lowest
+:func:`platoon_env.baselines.collision.certificates.collision_free_start`) and keeps the lowest
 local minimum.
 
 The first-order residual reported is ``max_k |dJ_i/du_{i,k}| / (2 dt)`` [m/s^2], the
@@ -21,7 +21,7 @@ violation of the stationarity equation u_i = a_i + (1/(2dt)) (...) in control un
 Every convergence test is relative to the size of the terms the residual is formed
 from, ``residual_i <= tol (1 + S_i)`` with
 ``S_i = max_k max(|u_{i,k} - a_{i,k}|, |Bd_i . lambda_i(k+1)| / (2 dt))``
-(:func:`baselines.collision.problem.within_tolerance`), so that far-apart vehicles and
+(:func:`platoon_env.baselines.collision.problem.within_tolerance`), so that far-apart vehicles and
 stiff weights, whose terms are large, are judged by the same relative round-off.
 """
 
@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.collision.certificates import collision_free_start
-from baselines.collision.newton import (
+from platoon_env.baselines.collision.certificates import collision_free_start
+from platoon_env.baselines.collision.newton import (
     batch_cost,
     jacobi,
     newton_best_response,
@@ -45,7 +45,7 @@ from baselines.collision.newton import (
     state_cost_derivatives,
     vehicle_batch,
 )
-from baselines.collision.problem import (
+from platoon_env.baselines.collision.problem import (
     F64,
     CollisionGame,
     CollisionNashError,
@@ -58,7 +58,7 @@ from baselines.collision.problem import (
     make_game,
     within_tolerance,
 )
-from baselines.collision.terminal import terminal_sweep, vehicle_terminal_response
+from platoon_env.baselines.collision.terminal import terminal_sweep, vehicle_terminal_response
 from platoon_env.core import game
 from platoon_env.core.config import PlatoonConfig
 
@@ -208,7 +208,7 @@ def solve_collision_nash(
         tol: relative tolerance of the first-order residual: vehicle i has converged
             when residual_i <= tol (1 + S_i), S_i [m/s^2] the size of the terms forming
             it (:attr:`VehicleReport.residual_scale`,
-            :func:`baselines.collision.problem.within_tolerance`); the Newton iterations
+            :func:`platoon_env.baselines.collision.problem.within_tolerance`); the Newton iterations
             stop on the same test.
         max_iter: Newton iteration limit.
 

@@ -45,7 +45,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
-from baselines.collision.problem import F64, CollisionGame, CollisionNashError, within_tolerance
+from platoon_env.baselines.collision.problem import (
+    F64,
+    CollisionGame,
+    CollisionNashError,
+    within_tolerance,
+)
 from platoon_env.core import game
 
 __all__ = [
@@ -199,7 +204,8 @@ def terminal_best_response(
         collision: False solves the quadratic game (e = (I + omega W)^{-1} e_free).
         tol: relative tolerance of |F(e)|_inf at the selected root: |F| <= tol (1 + S),
             S = max(|e|_inf, |e_free|_inf, |W lambda|_inf) [m], the size of the terms of
-            F(e) = e - e_free + W lambda (:func:`~baselines.collision.problem.within_tolerance`).
+            F(e) = e - e_free + W lambda
+            (:func:`~platoon_env.baselines.collision.problem.within_tolerance`).
 
     Returns:
         :class:`TerminalBestResponse`; the stationary points are enumerated exactly by

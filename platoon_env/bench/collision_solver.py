@@ -6,7 +6,7 @@ paper's horizon T = 10 s.
 
 Platoon: ``platoon_env.core.scenarios.long_platoon`` (the paper example tiled; N = 4 is the
 paper example itself). For each (N, dt, PI form, effort) it prints the best wall time of
-``--repeats`` calls of :func:`baselines.collision.solve_collision_nash` (after one
+``--repeats`` calls of :func:`platoon_env.baselines.collision.solve_collision_nash` (after one
 warm-up call that fills the per-config cache of the ZOH matrices), the best CPU
 time of this process (``time.process_time``, less sensitive to a busy machine), the
 outer iterations, the largest first-order residual, and, for the running form, the
@@ -26,7 +26,7 @@ from functools import partial
 
 import numpy as np
 
-from baselines.collision.solve import CollisionNashSolution, solve_collision_nash
+from platoon_env.baselines.collision.solve import CollisionNashSolution, solve_collision_nash
 from platoon_env.core.scenarios import long_platoon
 
 __all__ = ["best_time", "main"]

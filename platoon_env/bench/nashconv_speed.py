@@ -47,10 +47,10 @@ def run_nashconv(args: argparse.Namespace) -> int:
     """Per policy: the rollout time (env steps + the policy's actions, solve at reset
     included), the closed-form best-response time of all N vehicles (vectorised over
     time) under both efforts, and NashConv; then ``nash_conv`` end to end."""
-    from baselines import make_baseline
     from platoon_env.analysis.best_response import best_response
     from platoon_env.analysis.nashconv import nash_conv
     from platoon_env.analysis.rollout import rollout
+    from platoon_env.baselines import make_baseline
 
     cfg = nashconv_config(args.n, args.heterogeneous, args.dt, args.horizon)
     print(f"N = {cfg.n_followers} followers, K = T/dt = {cfg.n_steps} steps, "

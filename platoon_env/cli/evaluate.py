@@ -58,11 +58,12 @@ def policy_arg(text: str) -> str:
         if not bundle.is_file():  # what platoon_env.zoo.specs.make_policy will open
             raise argparse.ArgumentTypeError(f"model file not found: {str(bundle)!r}")
         return text
-    from baselines import available_baselines
+    from platoon_env.baselines import available_baselines
 
     if text not in available_baselines(closed_loop=True):
         raise argparse.ArgumentTypeError(
-            f"unknown policy {text!r}: not a baseline (see baselines.available_baselines()), "
+            f"unknown policy {text!r}: not a baseline "
+            "(see platoon_env.baselines.available_baselines()), "
             f"{SHIPPED_POLICY!r}, {' or '.join(repr(g) for g in _GROUPS)}, or a model path "
             "(*.zip or *.npz)")
     return text

@@ -402,7 +402,7 @@ def validate_best_response(args: argparse.Namespace) -> None:
     """The best-response options checked before any training (:class:`UsageError`):
     known baselines, a learner that is a follower of the scenario, a writable
     ``--out``."""
-    from baselines import available_baselines
+    from platoon_env.baselines import available_baselines
     from platoon_env.core.files import check_output_dir
     from platoon_env.core.scenarios import make_config
 

@@ -328,8 +328,8 @@ class Model:
         once per lag group) and G (N+1, K, 3), G[i, k] = Ad_i^{K-1-k} Bd_i by
         :func:`dynamics.reachability` (Ad multiplied out step by step; :attr:`G` is the
         closed form, per group, and differs in the last bits). The horizon [k0, K) uses
-        G[:, k0:]. ``baselines.collision`` solves on these tables, so that its results do
-        not depend on which form of G a caller built."""
+        G[:, k0:]. ``platoon_env.baselines.collision`` solves on these tables, so that its
+        results do not depend on which form of G a caller built."""
         Ad, Bd = dynamics.zoh(self.group_tau, self.dt)
         G = dynamics.reachability(Ad, Bd, self.n_steps)
         out = (Ad[self.gidx], Bd[self.gidx], G[self.gidx])

@@ -21,8 +21,9 @@ c(y) = 1/(mu |y + d_hat - r_hat|^2 + eps), the condition becomes eq.
 f = c^2 (eq. func-f); it has no closed form, and :func:`minimize_terminal_ca` solves the
 3-D problem numerically (damped Newton with the analytic gradient and Hessian of
 :func:`platoon_env.core.game.collision_derivatives`, multi-start). Used by
-``baselines.nash`` and :mod:`platoon_env.analysis.best_response`; the collision solver's certified
-counterpart is :func:`baselines.collision.terminal.terminal_best_response`.
+``platoon_env.baselines.nash`` and :mod:`platoon_env.analysis.best_response`; the collision
+solver's certified counterpart is
+:func:`platoon_env.baselines.collision.terminal.terminal_best_response`.
 """
 
 from __future__ import annotations

@@ -356,7 +356,7 @@ def nash_tables(config: PlatoonConfig, seeds: Sequence[int]) -> tuple[np.ndarray
     """Starts (P, N+1, 3) of the numpy env's ``seeds`` and ``nash_discrete``'s input
     tables (P, K, N+1) [m/s^2] from them (its ``predicted_inputs``, the plan it sends).
     :func:`platoon_env.jax.episodes.baseline_tables` without its import of SB3."""
-    from baselines import make_baseline
+    from platoon_env.baselines import make_baseline
     from platoon_env.envs.parallel import PlatoonParallelEnv
 
     policy: Any = make_baseline("nash_discrete", config)

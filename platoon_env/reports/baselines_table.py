@@ -67,7 +67,7 @@ def evaluate_baseline(cfg: PlatoonConfig, name: str,
     collision time per vehicle (None: none), ``min_gap`` (N,) [m], ``yT`` (N, 3) the
     terminal errors, ``umax`` [m/s^2], ``nc`` NashConv per game of :data:`GAMES`, and
     the wall ``seconds``. ``resolve_every``: re-solve period of a ``_cl`` variant."""
-    from baselines import make_baseline
+    from platoon_env.baselines import make_baseline
 
     kw: dict[str, Any] = {}
     if name.endswith("_cl") and resolve_every is not None:
@@ -143,7 +143,7 @@ def table(cfg: PlatoonConfig, resolve_every: int | None = 1, ca_resolve: int = 1
 def discrepancies(dts: Sequence[float] = (0.02, 0.01)) -> str:
     """Published trajectory formulas of the paper's controllers vs the env, measured on
     the paper example at each step ``dts``: a Markdown table."""
-    from baselines import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
+    from platoon_env.baselines import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
 
     lines = ["| controller | dt | u_max | max abs(published - env), x [m] (at t [s]) | "
              "max abs(published - env), y | max abs(corrected - env), x [m] | "

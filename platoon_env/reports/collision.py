@@ -12,8 +12,8 @@ minimum gaps and per-vehicle PI (float64 actions, ``precise=True``, so that resi
 the controllers' and not the float32 rounding of the action space); NashConv comes from
 ``platoon_env.analysis.nashconv.nash_conv`` (numerical best responses for these PIs) and,
 independently, from the multi-start L-BFGS best responses of
-:func:`baselines.collision.independent_nash_conv`; the first-order
-residual of the realised inputs from :func:`baselines.collision.first_order_residual`.
+:func:`platoon_env.baselines.collision.independent_nash_conv`; the first-order
+residual of the realised inputs from :func:`platoon_env.baselines.collision.first_order_residual`.
 This module only wires library calls together; ``scripts/collision_report.py`` runs
 :func:`main`. Set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported (the script does):
 on these small problems scipy's L-BFGS-B/SLSQP spend their time waking OpenBLAS's
@@ -29,13 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from baselines.collision.certificates import collision_free_bound
-from baselines.collision.controller import CollisionNash
-from baselines.collision.independent import independent_nash_conv
-from baselines.collision.solve import first_order_residual, solve_collision_nash
-from baselines.registry import make_baseline
 from platoon_env.analysis.nashconv import nash_conv
 from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines.collision.certificates import collision_free_bound
+from platoon_env.baselines.collision.controller import CollisionNash
+from platoon_env.baselines.collision.independent import independent_nash_conv
+from platoon_env.baselines.collision.solve import first_order_residual, solve_collision_nash
+from platoon_env.baselines.registry import make_baseline
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.scenarios import SCENARIOS
 

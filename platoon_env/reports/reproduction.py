@@ -393,7 +393,7 @@ def _run(
     """The main job, writing into ``out`` (the staging folder) the report of ``final``.
     The comparison tables (step 4), one task per policy and scenario, start first in
     ``pool`` and run while this process checks the paper's claims (steps 1-3)."""
-    from baselines import make_baseline
+    from platoon_env.baselines import make_baseline
 
     t_start = time.perf_counter()
     figs: list[Path] = []
@@ -557,7 +557,7 @@ def _run(
         numbers["terminal_ca_implementations_max_abs_u_diff"] = diff
         claims.append(Claim(
             "(our check) Two independent solvers of the terminal-CA equilibrium agree.",
-            "baselines.nash vs baselines.collision",
+            "platoon_env.baselines.nash vs platoon_env.baselines.collision",
             f"max |u difference| = {diff:.2g} m/s^2",
             "confirmed" if diff < 1e-6 else "not confirmed"))
     for label in [k for k in ca_rolls if k.startswith("collision_nash")]:

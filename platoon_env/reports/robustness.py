@@ -4,7 +4,7 @@ closed-form bound. ``scripts/robustness.py`` (``--help``) runs it.
 
 A top-layer module, like :mod:`platoon_env.reports.reproduction`: it names policies through
 :func:`platoon_env.zoo.specs.make_policy` and takes the CACC transfer functions from
-``baselines.classical``; every number comes from rollouts of the env
+``platoon_env.baselines.classical``; every number comes from rollouts of the env
 (:func:`platoon_env.analysis.rollout.rollout`, metrics of
 :func:`platoon_env.analysis.evaluation.episode_metrics`).
 
@@ -26,7 +26,7 @@ platoon).
 amplitude ratio of successive vehicles' inputs under a sinusoidal leader, maximised
 over a frequency grid, against sup |Gamma_d| of the discrete transfer function and the
 largest string-stable delay against the continuous bound theta_c(h)
-(:func:`baselines.classical.critical_delay`).
+(:func:`platoon_env.baselines.classical.critical_delay`).
 """
 
 from __future__ import annotations
@@ -293,7 +293,7 @@ def _amplitude(sig: F64, t: F64, w: float) -> float:
 def measured_string_gain(w: float, time_gap: float, d: int, dt: float = 0.1) -> float:
     """The env's steady-state ratio |u_2| / |u_1| of the CACC law under a sinusoidal
     leader of frequency w [rad/s] (the last half of a 100 s episode)."""
-    from baselines.classical import CACC
+    from platoon_env.baselines.classical import CACC
 
     cfg = sine_leader(w, time_gap, d, dt)
     r = rollout(cfg, CACC(cfg, time_gap=time_gap, precise=True))
@@ -315,7 +315,7 @@ def cacc_string_table(time_gaps: Sequence[float] = (0.0, 0.5, 1.0), dt: float = 
     max |Gamma_d| and the env's measured gain; per h, the largest d that is string
     stable for the theory and for the env (every d' <= d), and the continuous bound
     theta_c(h)."""
-    from baselines.classical import (
+    from platoon_env.baselines.classical import (
         FREQUENCY_GRID,
         cacc_gamma_discrete,
         critical_delay,

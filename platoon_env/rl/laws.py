@@ -21,7 +21,7 @@ differ only in the estimate of P_i:
   e_{i-1}(k) over V2V (three floats, computed front to back within the step; the
   leader's plan is its known input u_0), so P_i = (omega_{i-1}/dt) W_{i-1}(k) e_{i-1}(k)
   (for vehicle 1, P_1 = sum_{m>=k} G_0[m] u_0[m]). This is the recursion of the exact
-  open-loop Nash equilibrium of the discretised game (:mod:`baselines.nash`), so every
+  open-loop Nash equilibrium of the discretised game (:mod:`platoon_env.baselines.nash`), so every
   vehicle playing ``lq_v2v`` reproduces ``nash_discrete`` (up to the float32 rounding
   of the observation): the information in the message is all the observation lacks.
 

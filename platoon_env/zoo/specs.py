@@ -3,8 +3,8 @@
 
 A *spec* names a joint policy (:class:`platoon_env.analysis.rollout.Policy`) for a config:
 
-* a baseline name of the registry (``baselines.make_baseline(name, config)``; see
-  ``baselines.available_baselines()``);
+* a baseline name of the registry (``platoon_env.baselines.make_baseline(name, config)``; see
+  ``platoon_env.baselines.available_baselines()``);
 * the path of a saved RL model (``*.zip`` or its numpy export ``*.npz``, or an existing
   path with a directory part): run in numpy (:func:`platoon_env.rl.numpy_actor.load_agent`, no
   torch) when its export ``<stem>.npz`` exists and was exported from that zip, else
@@ -75,7 +75,7 @@ def make_policy(spec: Any, config: PlatoonConfig) -> Any:
     if isinstance(spec, str):
         if spec == SHIPPED_POLICY or is_model_path(spec):
             return _load_model(spec, config)
-        from baselines import make_baseline
+        from platoon_env.baselines import make_baseline
 
         return make_baseline(spec, config)
     if hasattr(spec, "act") and hasattr(spec, "reset"):
@@ -126,10 +126,10 @@ def spec_label(spec: Any) -> str:
 
 
 def default_policies(include_closed_loop: bool = False, include_rl: bool = True) -> list[str]:
-    """Every baseline by name (``baselines.available_baselines``) and the shipped agent
+    """Every baseline by name (``platoon_env.baselines.available_baselines``) and the shipped agent
     when it can run: its numpy export is fresh (no torch needed), or the ``rl`` extra
     is installed and the asset exists."""
-    from baselines import available_baselines
+    from platoon_env.baselines import available_baselines
 
     names = list(available_baselines(closed_loop=include_closed_loop))
     if include_rl:

@@ -27,7 +27,7 @@ from platoon_env.envs.parallel import PlatoonParallelEnv
 from platoon_env.zoo import evaluate
 
 pytest.importorskip("baselines")
-from baselines import make_baseline  # noqa: E402
+from platoon_env.baselines import make_baseline  # noqa: E402
 
 SEEDS = [3, 7, 11]
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from baselines import DiscreteNash, ReplayInputs, ZeroInput, make_baseline
 from platoon_env import paper_example, paper_random
 from platoon_env.analysis.best_response import RunningObjective, best_response, best_run
 from platoon_env.analysis.nashconv import game_config, nash_conv
 from platoon_env.analysis.rollout import FunctionPolicy, rollout
+from platoon_env.baselines import DiscreteNash, ReplayInputs, ZeroInput, make_baseline
 from platoon_env.core import dynamics, game
 from platoon_env.core.model import model_of
 from tests.baselines.helpers import random_config
@@ -341,10 +341,10 @@ def test_no_seeds_is_an_error_naming_seeds() -> None:
 def test_nash_conv_result_fields() -> None:
     """Every field of NashConvResult on random starts, with the PI's terms overridden,
     against rollouts and best responses computed here."""
-    from baselines import ZeroInput
     from platoon_env.analysis.best_response import best_response
     from platoon_env.analysis.nashconv import nash_conv
     from platoon_env.analysis.rollout import FunctionPolicy, rollout
+    from platoon_env.baselines import ZeroInput
 
     cfg = paper_random(dt=0.5, u_max=0.8, action_scale="absolute", collision_penalty=3.0,
                        terminate_on_collision=True)

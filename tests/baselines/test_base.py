@@ -7,15 +7,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from baselines import (
+from platoon_env import PlatoonParallelEnv, paper_example
+from platoon_env.baselines import (
     AnalyticPolicy,
     BaselinePolicy,
     Policy,
     available_baselines,
     make_baseline,
 )
-from baselines.registry import ANALYTIC
-from platoon_env import PlatoonParallelEnv, paper_example
+from platoon_env.baselines.registry import ANALYTIC
 from tests.baselines.helpers import plain_loop, random_config
 
 #: Shipped baselines that ask for more than a physical 50 m/s^2 on the paper example, as

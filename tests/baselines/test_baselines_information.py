@@ -7,9 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines import make_baseline
-from baselines.base import BaselinePolicy
-from baselines.classical import (
+from platoon_env import PlatoonConfig, PlatoonParallelEnv, make_config
+from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines import make_baseline
+from platoon_env.baselines.base import BaselinePolicy
+from platoon_env.baselines.classical import (
     CACC,
     cacc_gamma,
     cacc_gamma_discrete,
@@ -17,9 +19,7 @@ from baselines.classical import (
     critical_delay_steps,
     lag_compensating_gains,
 )
-from baselines.nash import solve_open_loop_nash
-from platoon_env import PlatoonConfig, PlatoonParallelEnv, make_config
-from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines.nash import solve_open_loop_nash
 from platoon_env.core.model import model_of
 
 NOISE = (0.2, 0.2, 0.3)

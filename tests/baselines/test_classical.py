@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines import LinearFeedback, ReplayInputs, ZeroInput, pole_placement_gains
-from baselines.classical import lag_compensating_gains, string_gain_peak
 from platoon_env import PlatoonParallelEnv, paper_example
 from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines import LinearFeedback, ReplayInputs, ZeroInput, pole_placement_gains
+from platoon_env.baselines.classical import lag_compensating_gains, string_gain_peak
 from platoon_env.core import dynamics
 from tests.baselines.helpers import plain_loop, random_config
 

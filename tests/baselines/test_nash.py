@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from baselines import ContinuousNash, DiscreteNash, ExactNash, PaperNash
 from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example
 from platoon_env.analysis.nashconv import nash_conv
+from platoon_env.baselines import ContinuousNash, DiscreteNash, ExactNash, PaperNash
 from platoon_env.core import dynamics, game
 from platoon_env.core.model import model_of
 from tests.baselines.helpers import plain_loop, random_config
@@ -225,7 +225,7 @@ def test_terminal_ca_nash_random(seed: int, effort: str) -> None:
 
 
 # ---------------------------------------------------------------- mutation killers
-# Each pins a documented behaviour of baselines.nash that a mutant
+# Each pins a documented behaviour of platoon_env.baselines.nash that a mutant
 # changed unnoticed by the tests above, against a reference written out here
 # (docs/dev/mutation.md).
 
@@ -249,7 +249,7 @@ def test_exact_nash_knows_the_leader_by_default() -> None:
     """A braking leader: the default plan uses config.leader_accel (so its prediction is
     what the env does), know_leader=False plans for u_0 = 0 and is wrong by the
     leader's free motion."""
-    from baselines import DiscreteNash, ExactNash
+    from platoon_env.baselines import DiscreteNash, ExactNash
 
     cfg = paper_example(dt=0.1, leader_accel=[-1.0] * 30 + [0.0] * 70)
     knows = DiscreteNash(cfg, precise=True)
@@ -265,7 +265,7 @@ def test_exact_nash_knows_the_leader_by_default() -> None:
 def test_solve_open_loop_nash_returns_its_terminal_errors() -> None:
     """The second return value is the plan's y_i(T); by default the plan knows the
     leader's input."""
-    from baselines import solve_open_loop_nash
+    from platoon_env.baselines import solve_open_loop_nash
 
     cfg = paper_example(dt=0.1, leader_accel=[-1.0] * 30 + [0.0] * 70)
     model = model_of(cfg)
@@ -286,7 +286,7 @@ def test_solve_open_loop_nash_returns_its_terminal_errors() -> None:
 def test_terminal_ca_closed_loop_warm_starts_find_the_equilibrium() -> None:
     """With collision="terminal" a re-solve starts from the previous plan's terminal
     errors (no full multi-start): it finds the equilibrium the full search finds."""
-    from baselines import ExactNash, solve_open_loop_nash
+    from platoon_env.baselines import ExactNash, solve_open_loop_nash
 
     cfg = paper_example(dt=0.1, collision_avoidance="terminal")
     pol = ExactNash(cfg, collision="terminal", resolve_every=20, precise=True)
@@ -310,7 +310,7 @@ def test_terminal_ca_closed_loop_warm_starts_find_the_equilibrium() -> None:
 
 
 def test_exact_nash_arguments_and_names() -> None:
-    from baselines import ContinuousNash, DiscreteNash, ExactNash
+    from platoon_env.baselines import ContinuousNash, DiscreteNash, ExactNash
 
     cfg = paper_example(dt=0.1)
     for kw, field in (({"effort": "both"}, "effort"), ({"time_model": "exact"}, "time_model"),

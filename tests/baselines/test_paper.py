@@ -10,8 +10,8 @@ import scipy.integrate
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from baselines import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
 from platoon_env import PlatoonParallelEnv, paper_example
+from platoon_env.baselines import PaperEstimatedNash, PaperEstimatedNashTimeVarying, PaperNash
 from platoon_env.core import dynamics, game
 from tests.baselines.helpers import plain_loop, random_config
 from tests.baselines.test_nash import _run_policy
@@ -76,7 +76,7 @@ def test_lambda_terminal_condition_factor_two_cancels() -> None:
     env = PlatoonParallelEnv(cfg)
     env.reset(seed=0)
     pol.reset(env)
-    from baselines import ReplayInputs
+    from platoon_env.baselines import ReplayInputs
 
     half = ReplayInputs(cfg, 0.5 * pol.predicted_inputs()[:, 1:])
     assert nash_conv(cfg, half, effort="relative").relative[0] > 0.1
@@ -283,7 +283,7 @@ def test_time_varying_step_averages_default_to_four_gauss_legendre_nodes() -> No
 
 
 # ---------------------------------------------------------------- mutation killers
-# Each pins a documented behaviour of baselines.paper that a mutant
+# Each pins a documented behaviour of platoon_env.baselines.paper that a mutant
 # changed unnoticed by the tests above, against a reference written out here
 # (docs/dev/mutation.md).
 
@@ -294,7 +294,7 @@ def test_paper_controllers_reset_mid_episode(cls_name: str) -> None:
     """Reset at k0 = 40 of 200 (t = 2 s after zero inputs): every prediction covers
     [t_k0, T] on the env grid and matches the env there (the published trajectory at
     t_k0 and, for Theorems 1-2, at T)."""
-    import baselines
+    from platoon_env import baselines
     from platoon_env.core import game
 
     cfg = paper_example(dt=0.05, u_max=1e4)
@@ -321,7 +321,7 @@ def test_paper_controllers_reset_mid_episode(cls_name: str) -> None:
 
 
 def test_paper_controllers_defaults_and_reset_errors() -> None:
-    import baselines
+    from platoon_env import baselines
 
     cfg = paper_example(dt=0.1)
     for name in ("PaperNash", "PaperEstimatedNash", "PaperEstimatedNashTimeVarying"):
@@ -336,7 +336,7 @@ def test_paper_controllers_defaults_and_reset_errors() -> None:
 def test_time_varying_plan_carries_the_leaders_input() -> None:
     """The time-varying plan's input table holds the leader's own input in column 0 (the
     controller itself assumes u_0 = 0, as published)."""
-    from baselines import PaperEstimatedNashTimeVarying
+    from platoon_env.baselines import PaperEstimatedNashTimeVarying
 
     la = np.linspace(-1.0, 1.0, 100)
     cfg = paper_example(dt=0.1, leader_accel=la)  # the leader on the followers' lag
@@ -349,7 +349,7 @@ def test_time_varying_effort_and_terminal_predictions() -> None:
     """predicted_effort(mode) is the effort the env charges (to the O(dt^2) of the
     step averages), in both effort modes; the plan's effort and terminal error are the
     policy's predictions."""
-    from baselines import PaperEstimatedNashTimeVarying
+    from platoon_env.baselines import PaperEstimatedNashTimeVarying
     from platoon_env.core import game
 
     for mode in ("absolute", "relative"):
@@ -372,7 +372,7 @@ def test_time_varying_effort_and_terminal_predictions() -> None:
 def test_time_varying_terms_from_a_later_step() -> None:
     """terms() at k0 > 0: mu f_T is f at the free response over the remaining horizon
     T - t_k0, written out with game.collision_risk."""
-    from baselines import PaperEstimatedNashTimeVarying
+    from platoon_env.baselines import PaperEstimatedNashTimeVarying
     from platoon_env.core import game
 
     cfg = paper_example(dt=0.1)
@@ -388,7 +388,7 @@ def test_time_varying_terms_from_a_later_step() -> None:
 
 
 def test_time_varying_closed_loop_resolves() -> None:
-    from baselines import PaperEstimatedNashTimeVarying
+    from platoon_env.baselines import PaperEstimatedNashTimeVarying
 
     cfg = paper_example(dt=0.1)
     pol = PaperEstimatedNashTimeVarying(cfg, resolve_every=25)

@@ -99,7 +99,7 @@ def test_heterogeneous_lags() -> None:
 def test_does_the_quadratic_nash_collide(name: str, collides: bool) -> None:
     """The exact Nash of the collision-free PI (eq. cost), integrated in the env: the
     documented answer of docs/collision_avoidance.md."""
-    from baselines.collision import solve_collision_nash
+    from platoon_env.baselines.collision import solve_collision_nash
 
     cfg = SCENARIOS[name](dt=0.1)
     sol = solve_collision_nash(cfg, mode="off")

@@ -24,7 +24,7 @@ from platoon_env.reports.plots import (
 from platoon_env.zoo import evaluate
 
 pytest.importorskip("baselines")
-from baselines import make_baseline  # noqa: E402
+from platoon_env.baselines import make_baseline  # noqa: E402
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

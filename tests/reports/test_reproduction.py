@@ -48,7 +48,7 @@ def test_every_figure_and_table_exists(job) -> None:  # type: ignore[no-untyped-
 
 @pytest.mark.slow
 def test_report_numbers_are_the_evaluators(job) -> None:  # type: ignore[no-untyped-def]
-    from baselines import make_baseline
+    from platoon_env.baselines import make_baseline
 
     cfg = paper_example(dt=0.1)
     ref = rollout(cfg, make_baseline("paper_nash", cfg))

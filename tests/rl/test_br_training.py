@@ -12,9 +12,9 @@ pytest.importorskip("baselines")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from baselines import make_baseline  # noqa: E402
 from platoon_env import PlatoonParallelEnv, make_config  # noqa: E402
 from platoon_env.analysis.rollout import rollout  # noqa: E402
+from platoon_env.baselines import make_baseline  # noqa: E402
 from platoon_env.core.information import obs_fields  # noqa: E402
 from platoon_env.rl import BestResponseEnv, BRSpec  # noqa: E402
 from platoon_env.rl.br_training import BRJointPolicy, evaluate_best_response  # noqa: E402

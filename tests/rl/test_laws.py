@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("baselines")
 
-from baselines import make_baseline  # noqa: E402
 from platoon_env import make_config  # noqa: E402
 from platoon_env.analysis.rollout import rollout, rollout_batch  # noqa: E402
+from platoon_env.baselines import make_baseline  # noqa: E402
 from platoon_env.envs.parallel import PlatoonParallelEnv  # noqa: E402
 from platoon_env.rl import LQLawPolicy, LQPotential, TrainConfig, make_training_env  # noqa: E402
 from platoon_env.rl.agent_spec import AgentIO, AgentSpec  # noqa: E402

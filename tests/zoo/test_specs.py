@@ -15,7 +15,7 @@ from platoon_env.zoo.specs import (
 )
 
 pytest.importorskip("baselines")
-from baselines import available_baselines  # noqa: E402
+from platoon_env.baselines import available_baselines  # noqa: E402
 
 
 def test_make_policy_errors() -> None:

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines import ReplayInputs
-from baselines.collision import CollisionNashSolution, independent_nash_conv
 from platoon_env import PlatoonConfig
 from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines import ReplayInputs
+from platoon_env.baselines.collision import CollisionNashSolution, independent_nash_conv
 
 RESIDUAL = 1e-8  # first-order residual bound required [m/s^2]
 NASHCONV_REL = 1e-6  # NashConv bound required, relative to sum_i J_i

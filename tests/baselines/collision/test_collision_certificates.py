@@ -1,9 +1,9 @@
-"""Tests of the collision certificates (baselines.collision.certificates): the dual
+"""Tests of the collision certificates (platoon_env.baselines.collision.certificates): the dual
 bound on every collision-free response."""
 
 from __future__ import annotations
 
-from baselines.collision import collision_free_bound, solve_collision_nash
+from platoon_env.baselines.collision import collision_free_bound, solve_collision_nash
 from platoon_env.core.scenarios import SCENARIOS
 from tests.baselines.collision.helpers import env_rollout, full_inputs
 

@@ -1,13 +1,13 @@
-"""Tests of the CollisionNash baseline policy (baselines.collision.controller): open loop vs
-receding horizon in the env, and re-planning against an unknown leader."""
+"""Tests of the CollisionNash baseline policy (platoon_env.baselines.collision.controller):
+open loop vs receding horizon in the env, and re-planning against an unknown leader."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from baselines.collision import CollisionNash
 from platoon_env import PlatoonConfig, PlatoonParallelEnv
+from platoon_env.baselines.collision import CollisionNash
 from platoon_env.core.scenarios import SCENARIOS
 from platoon_env.zoo import evaluate
 from tests.baselines.collision.helpers import RESIDUAL

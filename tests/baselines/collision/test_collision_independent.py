@@ -1,13 +1,17 @@
 """Tests of the independent L-BFGS-B best response and NashConv
-(baselines.collision.independent)."""
+(platoon_env.baselines.collision.independent)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from baselines.collision import best_response_lbfgs, independent_nash_conv, solve_collision_nash
 from platoon_env import paper_example
+from platoon_env.baselines.collision import (
+    best_response_lbfgs,
+    independent_nash_conv,
+    solve_collision_nash,
+)
 from tests.baselines.collision.helpers import env_rollout
 
 

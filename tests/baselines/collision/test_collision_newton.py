@@ -1,4 +1,4 @@
-"""Tests of the batched Riccati-Newton machinery (baselines.collision.newton): its
+"""Tests of the batched Riccati-Newton machinery (platoon_env.baselines.collision.newton): its
 adjoint gradient and cost against the convolution form and finite differences, and its
 block-Jacobi iteration against the exact 3-dim terminal reduction."""
 
@@ -7,9 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.collision import solve_collision_nash
-from baselines.collision.convolution import convolution_problem
-from baselines.collision.newton import (
+from platoon_env import paper_example
+from platoon_env.baselines.collision import solve_collision_nash
+from platoon_env.baselines.collision.convolution import convolution_problem
+from platoon_env.baselines.collision.newton import (
     adjoint_gradient,
     batch_cost,
     batch_for,
@@ -17,8 +18,7 @@ from baselines.collision.newton import (
     rollout_errors,
     state_cost_derivatives,
 )
-from baselines.collision.problem import make_game
-from platoon_env import paper_example
+from platoon_env.baselines.collision.problem import make_game
 from platoon_env.core.scenarios import SCENARIOS
 from tests.baselines.collision.helpers import full_inputs
 

@@ -1,4 +1,4 @@
-"""Tests of the collision game's data (baselines.collision.problem) and of the collision
+"""Tests of the collision game's data (platoon_env.baselines.collision.problem) and of the collision
 term's value, gradient and Hessian it is built on (platoon_env.core.game, appended for it;
 platoon_env.core.model.Model.zoh_tables)."""
 
@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.collision.problem import collision_weights, make_game
 from platoon_env import paper_example
+from platoon_env.baselines.collision.problem import collision_weights, make_game
 from platoon_env.core import game
 from platoon_env.core.dynamics import reachability, zoh
 from platoon_env.core.model import model_of

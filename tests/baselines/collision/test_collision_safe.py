@@ -1,14 +1,14 @@
-"""Tests of the collision-free (constrained) equilibrium (baselines.collision.safe)."""
+"""Tests of the collision-free (constrained) equilibrium (platoon_env.baselines.collision.safe)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from baselines import ReplayInputs
-from baselines.collision import CollisionNash, independent_nash_conv, solve_safe_nash
 from platoon_env import PlatoonConfig, paper_example
 from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines import ReplayInputs
+from platoon_env.baselines.collision import CollisionNash, independent_nash_conv, solve_safe_nash
 from platoon_env.core.scenarios import SCENARIOS
 from tests.baselines.collision.helpers import env_rollout
 

@@ -1,22 +1,22 @@
-"""Tests of solve_collision_nash (baselines.collision.solve): equilibria checked in the
+"""Tests of solve_collision_nash (platoon_env.baselines.collision.solve): equilibria checked in the
 env and by an independent NashConv, the global search, the quadratic game against the
-closed form of baselines.nash, and the errors raised."""
+closed form of platoon_env.baselines.nash, and the errors raised."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from baselines import ReplayInputs
-from baselines.collision import (
+from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example
+from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines import ReplayInputs
+from platoon_env.baselines.collision import (
     CollisionNashError,
     constrained_best_response,
     first_order_residual,
     solve_collision_nash,
 )
-from baselines.registry import make_baseline
-from platoon_env import PlatoonConfig, PlatoonParallelEnv, paper_example
-from platoon_env.analysis.rollout import rollout
+from platoon_env.baselines.registry import make_baseline
 from platoon_env.core.initial_states import sample_initial_states
 from platoon_env.core.scenarios import SCENARIOS
 from tests.baselines.collision.helpers import check_equilibrium, env_rollout, full_inputs
@@ -85,7 +85,7 @@ def test_first_order_residual_is_the_solvers() -> None:
 def test_quadratic_equilibrium_matches_baselines_discrete_nash() -> None:
     """mode="off" is the exact Nash of the discretised quadratic game: it matches the
     baselines package's independent closed form (when that package is present)."""
-    nash = pytest.importorskip("baselines.nash")
+    nash = pytest.importorskip("platoon_env.baselines.nash")
     for effort in ("absolute", "relative"):
         cfg = SCENARIOS["leader_braking"](effort=effort)
         sol = solve_collision_nash(cfg, mode="off")
@@ -122,7 +122,7 @@ def test_edge_scenarios_equilibrium(kw: dict, mode: str) -> None:
     """The starts of issue 13 where nash_discrete_terminal_ca succeeded and this solver
     raised: the equilibrium is checked in the env and by the independent NashConv, and
     the terminal form is nash_discrete_terminal_ca's (the same equilibrium, solved by
-    another 3-D method in baselines.nash)."""
+    another 3-D method in platoon_env.baselines.nash)."""
     cfg = PlatoonConfig(collision_avoidance=mode, **kw)
     sol = solve_collision_nash(cfg)
     check_equilibrium(cfg, sol, n_random=0)

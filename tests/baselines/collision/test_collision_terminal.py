@@ -1,4 +1,4 @@
-"""Tests of the terminal-form best response (baselines.collision.terminal) against
+"""Tests of the terminal-form best response (platoon_env.baselines.collision.terminal) against
 brute-force multi-start minimisation of the 3-dim reduced problem and of the K-dim
 input sequence."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from baselines.collision import terminal_best_response
+from platoon_env.baselines.collision import terminal_best_response
 from platoon_env.core.dynamics import reachability, zoh
 
 
