@@ -35,7 +35,6 @@ Example:
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import zipfile
@@ -48,7 +47,7 @@ from numpy.typing import NDArray
 
 from platoon_env.core import sim
 from platoon_env.core.config import PlatoonConfig
-from platoon_env.core.files import atomic_path
+from platoon_env.core.files import atomic_path, file_sha256
 from platoon_env.rl.sb3_policy import ObsNormalizer, SB3Policy, shipped_model_path, sidecar_path
 
 __all__ = [
@@ -242,15 +241,6 @@ class MLPActor:
 
 
 # ---------------------------------------------------------------------- files
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 (hex) of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def export_path(model_path: str | os.PathLike[str]) -> Path:
     """``<stem>.npz`` beside ``<stem>.zip`` (a ``.npz`` path is returned as is)."""
     p = Path(model_path)
