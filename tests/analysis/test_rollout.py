@@ -5,6 +5,7 @@ leader, a tight input bound, some episodes ending on a collision)."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -72,3 +73,134 @@ def test_batch_flags_are_the_per_episode_flags(name: str, terminate: bool) -> No
         assert (batch.steps < K).any() and (batch.steps[batch.collided.any(axis=1)] < K).all()
     else:
         assert (batch.steps == K).all()
+
+
+# ------------------------------------------------ written against the mutation survivors
+def test_function_policy_policy_of_and_policy_name() -> None:
+    """FunctionPolicy wraps a callable (and refuses anything else, naming its type);
+    policy_of passes a policy through, calls a factory with the config and refuses a
+    name; policy_name falls back to the default where there is no (or an empty) name."""
+    from platoon_env.analysis.rollout import FunctionPolicy, policy_name, policy_of
+
+    seen: list[Any] = []
+    fp = FunctionPolicy(lambda obs: seen.append(obs) or {"x": 1}, "still")
+    assert fp.name == "still" and FunctionPolicy(len).name == "function"
+    obs = {"follower_0": np.zeros(3)}
+    assert fp.act(obs) == {"x": 1} and seen == [obs]
+    assert fp.reset(None) is None  # type: ignore[func-returns-value,arg-type]
+    with pytest.raises(TypeError, match="act must be callable, got int"):
+        FunctionPolicy(3)  # type: ignore[arg-type]
+
+    cfg = make_config("paper_example")
+    assert policy_of(fp, cfg) is fp
+    made: list[Any] = []
+    assert policy_of(lambda c: made.append(c) or fp, cfg) is fp and made == [cfg]
+
+    class ActOnly:
+        def act(self, obs: Any) -> Any:
+            return {}
+
+    for bad in ("zero", ActOnly()):
+        with pytest.raises(TypeError, match="is neither a policy .* nor a factory"):
+            policy_of(bad, cfg, what="spec")
+    with pytest.raises(TypeError, match="^spec = 'zero' is neither"):
+        policy_of("zero", cfg, what="spec")
+
+    assert policy_name(fp) == "still" and policy_name(object(), "dflt") == "dflt"
+    assert policy_name(FunctionPolicy(len, ""), "dflt") == "dflt"
+
+
+def test_rollout_records_its_episode() -> None:
+    """What rollout returns besides the flags: the explicit start it was given, the
+    sample times, the seed and label, the wall time it took, bool clip flags and the PI
+    components, which sum to J_i and are the env's own."""
+    from platoon_env.envs.parallel import PlatoonParallelEnv
+
+    cfg = _config("leader_braking", False)
+    x0 = np.array(cfg.initial_state, dtype=float)
+    x0[1:, 0] -= np.arange(1, cfg.n_followers + 1)  # each follower 1 m further back per rank
+    r = rollout(cfg, PD(), initial_state=x0)
+    np.testing.assert_array_equal(r.x[0], x0)
+    assert r.seed is None and r.policy == "pd"
+
+    t_before = time.perf_counter()
+    r = rollout(cfg, PD(), seed=7, name="label")
+    elapsed = time.perf_counter() - t_before
+    assert r.seed == 7 and r.policy == "label"
+    assert 0.0 < r.wall_time <= elapsed
+    assert r.t.dtype == np.float64 and r.t.shape == (cfg.n_steps + 1,)
+    np.testing.assert_array_equal(r.t, cfg.dt * np.arange(cfg.n_steps + 1))
+    assert r.clipped.dtype == np.bool_ and r.collided.dtype == np.bool_
+    assert r.clipped.any() and not r.clipped.all()
+
+    env = PlatoonParallelEnv(cfg)  # the same episode, by hand
+    obs, _ = env.reset(seed=7)
+    while env.agents:
+        obs, *_ = env.step(PD().act(obs))
+    assert sorted(r.components) == ["collision_cost", "effort", "penalty", "terminal"]
+    for key, c in r.components.items():
+        assert c.shape == (cfg.n_followers,) and c.dtype == np.float64, key
+        np.testing.assert_array_equal(c, getattr(env.sim_state, key)[0], err_msg=key)
+    np.testing.assert_allclose(sum(r.components.values()), r.pi, rtol=1e-12)
+    assert (r.components["effort"] > 0).all() and (r.components["terminal"] > 0).all()
+
+
+@pytest.mark.parametrize("terminate", [False, True])
+def test_batch_arrays_are_the_per_episode_arrays(terminate: bool) -> None:
+    """The states, inputs and PI components of rollout_batch are one rollout's per seed
+    (to the float32 rounding of the dict API's actions), with the array shapes and
+    dtypes BatchRollout documents."""
+    cfg = _config("stop_and_go", terminate)
+    batch = rollout_batch(cfg, _inputs, SEEDS)
+    S, K, n = len(SEEDS), cfg.n_steps, cfg.n_followers
+    assert batch.config is cfg
+    assert batch.x.shape == (S, K + 1, n + 1, 3) and batch.u.shape == (S, K, n + 1)
+    assert batch.clipped.shape == (S, K, n) and batch.clipped.dtype == np.bool_
+    assert batch.steps.dtype == np.int64 and batch.seeds.dtype == np.int64
+    assert sorted(batch.components) == ["collision_cost", "effort", "penalty", "terminal"]
+    for b, s in enumerate(SEEDS):
+        r = rollout(cfg, PD(), seed=s)
+        k = r.u.shape[0]
+        np.testing.assert_array_equal(batch.x[b, 0], r.x[0])  # the same start, bit for bit
+        np.testing.assert_allclose(batch.x[b, :k + 1], r.x, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(batch.u[b, :k, 0], r.u[:, 0])  # the given leader
+        np.testing.assert_allclose(batch.u[b, :k], r.u, rtol=1e-5, atol=1e-6)
+        for key, c in batch.components.items():
+            assert c.shape == (S, n), key
+            np.testing.assert_allclose(c[b], r.components[key], rtol=1e-4, atol=1e-8,
+                                       err_msg=key)
+    if terminate:
+        assert (batch.steps < K).all()  # every episode ended early: the all-ended exit
+
+
+def test_batch_clips_to_u_max_exactly() -> None:
+    """Inputs are clipped in float64 to u_max whatever dtype the law returns (float32
+    here, u_max = 0.3 not a float32), and an input of exactly +-u_max is not clipped."""
+    cfg = make_config("leader_braking", dt=0.5, u_max=0.3)
+
+    def too_large(obs: np.ndarray) -> np.ndarray:
+        return np.full(obs.shape[:-1], 1.0, dtype=np.float32)
+
+    batch = rollout_batch(cfg, too_large, [0, 1])
+    assert batch.clipped.all()
+    np.testing.assert_array_equal(batch.u[..., 1:], 0.3)
+
+    def at_the_bound(obs: np.ndarray) -> np.ndarray:
+        sign = np.where(np.arange(obs.shape[-2]) % 2 == 0, 1.0, -1.0)
+        return np.broadcast_to(0.3 * sign, obs.shape[:-1])
+
+    batch = rollout_batch(cfg, at_the_bound, [0, 1])
+    assert not batch.clipped.any()
+    np.testing.assert_array_equal(np.abs(batch.u[..., 1:]), 0.3)
+
+
+def test_batch_steps_of_an_episode_ending_on_the_last_but_one_step() -> None:
+    """An episode that collides on step K - 1 ran K - 1 steps, one that collides on the
+    last step K (as the time limit ends it); each the same as one rollout."""
+    long = _config("leader_braking", True)
+    K = 4  # seed 4 collides on step 3 of leader_braking (the flags test's episodes)
+    cfg = long.replace(horizon=K * long.dt, leader_accel=np.asarray(long.leader_accel)[:K])
+    batch = rollout_batch(cfg, _inputs, SEEDS)
+    assert K - 1 in batch.steps.tolist() and cfg.n_steps == K
+    for b, s in enumerate(SEEDS):
+        assert batch.steps[b] == rollout(cfg, PD(), seed=s).u.shape[0], s
