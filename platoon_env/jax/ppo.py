@@ -88,6 +88,8 @@ _OBS_CLIP = 10.0
 _OBS_EPS = 1e-8
 #: floor of a measured observation variance (a field constant over the first rollout)
 _MIN_VAR = 1e-6
+#: log std of the exploration noise in the measuring rollout (update 0)
+MEASURE_LOG_STD = 0.0
 
 
 @dataclass
@@ -440,8 +442,8 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
         new = jax.tree.map(lambda a_, b_: jnp.where(done, a_, b_), st_re, new)
         return new, jnp.where(done, env.observations_of(st_re), obs_new), r, done
 
-    def rollout_phase(params: Params, norm: ObsNorm, st: EnvState, key: Array
-                      ) -> tuple[EnvState, Array, Transition]:
+    def rollout_phase(params: Params, norm: ObsNorm, log_std: Array, st: EnvState,
+                      key: Array) -> tuple[EnvState, Array, Transition]:
         """T steps of the E platoons. Platoons whose episode has ended start from one
         start drawn for this rollout; one that ends twice within a rollout (only with
         rollout_len > K or terminate_on_collision) restarts from the same start."""
@@ -458,7 +460,7 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
             st, obs, key = c
             key, k_a, k_e = jax.random.split(key, 3)
             mean = _mlp(params["actor"], norm(obs))[..., 0]
-            a = mean + jnp.exp(params["log_std"][0]) * jax.random.normal(k_a, mean.shape)
+            a = mean + jnp.exp(log_std) * jax.random.normal(k_a, mean.shape)
             st2, obs2, r, done = jax.vmap(env_step)(st, obs, a, jax.random.split(k_e, E),
                                                     st_re)
             return (st2, obs2, key), Transition(obs, a, r, done)
@@ -515,13 +517,13 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
     def train_update(c: Carry, i: Array) -> tuple[Carry, Array]:
         params, opt, norm, st, key, scale = c[:6]
         key, k_roll, k_perm = jax.random.split(key, 3)
-        st, obs_last, traj = rollout_phase(params, norm, st, k_roll)
-        # The observation normaliser and the reward scale are measured on the first
-        # rollout, which the initial normaliser (variance 1e12: the actor sees zeros)
-        # makes the law's alone (or zero inputs), plus the exploration noise; then they
-        # stay fixed, so the critic's targets and the actor's inputs keep their meaning.
-        # Log-probabilities and values are recomputed under the measured normaliser.
+        # Update 0 only measures: the observation normaliser and the reward scale come
+        # from one rollout of the law alone (or zero inputs) plus unit exploration noise
+        # (the initial normaliser, variance 1e12, shows the actor zeros), and stay fixed
+        # after it, so the actor's inputs and the critic's targets keep their meaning.
         first = i == 0
+        log_std_b = jnp.where(first, MEASURE_LOG_STD, params["log_std"][0])
+        st, obs_last, traj = rollout_phase(params, norm, log_std_b, st, k_roll)
         o = traj.obs.reshape(samples, D)
         measured = ObsNorm(o.mean(axis=0), jnp.maximum(o.var(axis=0), _MIN_VAR))
         norm = jax.tree.map(lambda m, n_: jnp.where(first, m, n_), measured, norm)
@@ -550,8 +552,10 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
             c, l_ = jax.lax.scan(step, c, batches)
             return c, l_.mean(axis=0)
 
-        (params, opt), l_ = jax.lax.scan(epoch, (params, opt),
-                                         jax.random.split(k_perm, pc.n_epochs))
+        (new_params, new_opt), l_ = jax.lax.scan(epoch, (params, opt),
+                                                 jax.random.split(k_perm, pc.n_epochs))
+        params, opt = jax.tree.map(lambda o_, n_: jnp.where(first, o_, n_), (params, opt),
+                                   (new_params, new_opt))
         ep_ret = traj.reward.sum(axis=0).mean()  # the mean shaped return of a rollout
         return (params, opt, norm, st, key, scale, *c[6:]), jnp.concatenate(
             [l_.mean(axis=0), ep_ret[None]])
