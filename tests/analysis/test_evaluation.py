@@ -6,6 +6,8 @@ import csv
 import io
 import json
 import math
+import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -399,3 +401,224 @@ def test_nash_conv_columns_are_the_means_of_the_per_seed_values(
                                                                   abs=1e-8), (spec, i)
             spread.append(np.ptp(G, axis=0).max())
     assert max(spread) > 1.0  # the seeds' gains differ
+
+
+# ------------------------------------------------ written against the mutation survivors
+def test_parse_seeds_forms_and_errors() -> None:
+    from platoon_env.analysis.evaluation import parse_seeds
+
+    assert parse_seeds(" 3:6 ") == [3, 4, 5] and parse_seeds("-2:1") == [-2, -1, 0]
+    assert parse_seeds(" 7, 2,9 ") == [7, 2, 9] and parse_seeds("5,") == [5]
+    assert parse_seeds("3") == [0, 1, 2]
+    for bad in ("1:3:5", "a:b", "1,x", "two", ""):
+        with pytest.raises(ValueError, match=r"^invalid seeds .*: expected 'A:B' \(range\)"):
+            parse_seeds(bad)
+    with pytest.raises(ValueError, match=r"^no seeds in '10:5' \(A:B needs B > A\)$"):
+        parse_seeds("10:5")
+    with pytest.raises(ValueError, match=r"^no seeds in '0'$"):
+        parse_seeds("0")
+
+
+def _synthetic(y1: float, yN: float) -> Any:
+    """A 2-step Rollout of N = 2 followers whose spacing errors are y1 (follower 1) and
+    yN (follower 2) at every sample."""
+    from platoon_env.analysis.rollout import Rollout
+
+    cfg = make_config("paper_example", n_followers=2, dt=0.5, horizon=1.0)
+    d = np.atleast_1d(cfg.spacing) * np.ones(2)
+    x = np.zeros((3, 3, 3))
+    x[:, 1, 0] = -d[0] - y1
+    x[:, 2, 0] = x[:, 1, 0] - d[1] - yN
+    z = np.zeros(2)
+    return Rollout(cfg, "p", None, np.arange(3) * 0.5, x, np.zeros((2, 3)), z,
+                   {"effort": z, "terminal": z, "collision_cost": z, "penalty": z},
+                   np.full(2, 5.0), np.zeros(2, dtype=bool), np.zeros((2, 2), dtype=bool))
+
+
+def test_string_stability_of_degenerate_episodes() -> None:
+    """max|y_N| / max|y_1|; 0 where both are 0, inf where only the first is 0; the ratio
+    itself for a first error between 0 and 1."""
+    assert episode_metrics(_synthetic(0.0, 0.0))["string_stability"] == 0.0
+    assert episode_metrics(_synthetic(0.0, 0.3))["string_stability"] == math.inf
+    assert episode_metrics(_synthetic(0.5, 0.2))["string_stability"] == pytest.approx(0.4)
+    assert episode_metrics(_synthetic(0.5, 0.0))["string_stability"] == 0.0
+
+
+class _ActOnly:
+    def act(self, obs: Any) -> Any:
+        return {a: np.zeros(1) for a in obs}
+
+
+def _still(config: PlatoonConfig) -> Any:
+    from platoon_env.analysis.rollout import FunctionPolicy
+
+    return FunctionPolicy(lambda obs: {a: np.zeros(1) for a in obs})
+
+
+class _Nameless:
+    def reset(self, env: Any) -> None:
+        pass
+
+    def act(self, obs: Any) -> Any:
+        return {a: np.zeros(1) for a in obs}
+
+
+def test_what_the_analysis_evaluate_takes_and_how_it_labels() -> None:
+    """Policies and factories only, refused before any rollout with the entry's index
+    (and a hint for a name); labels from the name, the factory's __name__ or 'policy'."""
+    from platoon_env.analysis import evaluation as ev
+
+    cfg = paper_example(dt=0.5)
+    with pytest.raises(TypeError, match=r"^policies\[1\] = 'zero' is neither a policy "
+                                        r".*config -> policy \(a name: platoon_env.zoo"):
+        ev.evaluate([_still, "zero"], [cfg], nashconv=False)
+    for bad in (_ActOnly(), 3):
+        with pytest.raises(TypeError, match=r"^policies\[0\] = .* nor a factory config -> "
+                                            r"policy$"):
+            ev.evaluate([bad], [cfg], nashconv=False)
+    table = ev.evaluate([_still, _Nameless()], [cfg], nashconv=False)
+    assert [r["policy"] for r in table.rows] == ["_still", "policy"]
+    with pytest.raises(KeyError, match="no row for policy 'x', scenario 'y'"):
+        table.row("x", "y")
+    # the scenario's config and seeds are in the meta data (one seed, None, when fixed)
+    assert table.meta["scenarios"] == {cfg.name: {"config": cfg.to_dict(), "seeds": [None]}}
+
+
+def test_rollouts_progress_and_timing(capsys) -> None:  # type: ignore[no-untyped-def]
+    """``rollouts`` receives every episode under the row's label (on an error: those that
+    ran); progress prints each row's line, and only when asked; eval_time_s is the
+    row's wall time."""
+    from platoon_env.analysis import evaluation as ev
+
+    cfg = make_config("paper_random", dt=0.5)
+    kept: dict[tuple[str, str], list[Any]] = {}
+    t0 = time.perf_counter()
+    table = ev.evaluate([("label", _Nameless()),
+                         ("flaky", _FailsOnSecondEpisode(RuntimeError("x")))],
+                        [cfg], seeds=[2, 3], nashconv=False, rollouts=kept)
+    elapsed = time.perf_counter() - t0
+    assert capsys.readouterr().out == ""
+    assert sorted(kept) == [("flaky", cfg.name), ("label", cfg.name)]
+    assert [r.seed for r in kept[("label", cfg.name)]] == [2, 3]
+    assert [r.policy for r in kept[("label", cfg.name)]] == ["label", "label"]
+    assert [r.seed for r in kept[("flaky", cfg.name)]] == [2]
+    eps = [e for e in table.episodes if e["policy"] == "label"]
+    assert [e["J"] for e in eps] == [r.pi.tolist() for r in kept[("label", cfg.name)]]
+    assert all(0 < r["eval_time_s"] <= elapsed for r in table.rows)
+    flaky = table.row("flaky")
+    assert (flaky["policy"], flaky["scenario"]) == ("flaky", cfg.name)
+
+    table = ev.evaluate([("label", _Nameless())], [cfg], seeds=[2], nashconv=False,
+                        progress=True)
+    assert capsys.readouterr().out == ev._progress_line(table.rows[0]) + "\n"
+
+
+def test_progress_lines() -> None:
+    from platoon_env.analysis.evaluation import _progress_line
+
+    ok = {"scenario": "s", "policy": "p", "J_sum": 1.23456, "nash_conv": 0.5,
+          "eval_time_s": 2.04}
+    head = f"  {'s':>16s}  {'p':<28s}"
+    assert _progress_line(ok) == f"{head} J_sum = 1.2346  NashConv = 0.5  (2.0 s)"
+    err = {**ok, "error_type": "E", "error_message": "m", "error_stage": "rollout",
+           "error_seed": 4}
+    assert _progress_line(err) == f"{head} ERROR in rollout, seed 4: E: m  (2.0 s)"
+    err["error_stage"], err["error_seed"] = "construction", None
+    assert _progress_line(err) == f"{head} ERROR in construction: E: m  (2.0 s)"
+    err["error_stage"] = "nash_conv"
+    assert _progress_line(err) == (f"{head} J_sum = 1.2346  NashConv = 0.5  (2.0 s)  "
+                                   "[NashConv failed: E: m]")
+
+
+class _Raises:
+    name = "raises"
+
+    def __init__(self, exc: Exception) -> None:
+        self.exc = exc
+
+    def reset(self, env: Any) -> None:
+        raise self.exc
+
+    def act(self, obs: Any) -> Any:
+        return {}
+
+
+def test_error_and_no_nash_conv_rows() -> None:
+    """An error row: NaN J_1..J_N, metrics and J_sum_std, and the message's first line cut
+    to 300 characters (an empty message kept empty); without NashConv its columns are
+    NaN, one per follower."""
+    from platoon_env.analysis import evaluation as ev
+
+    cfg = paper_example(dt=0.5)
+    n = cfg.n_followers
+    long = "x" * 301
+    table = ev.evaluate([("empty", _Raises(RuntimeError())),
+                         ("at300", _Raises(RuntimeError("y" * 300 + "\nsecond line"))),
+                         ("long", _Raises(RuntimeError(long))), ("ok", _Nameless())],
+                        [cfg], nashconv=False)
+    empty, at300, cut, ok = table.rows
+    assert empty["error_message"] == "" and at300["error_message"] == "y" * 300
+    assert cut["error_message"] == "x" * 297 + "..."
+    nan_keys = [f"J_{i}" for i in range(1, n + 1)] + [*METRIC_COLUMNS, "J_sum_std"]
+    for row in (empty, ok):
+        keys = [k for k in row if k.startswith(("J_", "nash_conv"))]
+        assert [k for k in keys if k.startswith("nash_conv")] == (
+            ["nash_conv"] + [f"nash_conv_{i}" for i in range(1, n + 1)])
+        assert all(math.isnan(row[k]) for k in keys if k.startswith("nash_conv"))
+    assert [k for k in empty if k.startswith("J_")] == [f"J_{i}" for i in range(1, n + 1)] + [
+        "J_sum", "J_mean", "J_sum_std"]
+    assert all(math.isnan(empty[k]) for k in nan_keys)
+
+
+def test_nash_conv_reuses_the_episodes_and_names_its_method() -> None:
+    """On a scenario that is its own game config, NashConv reuses the table's episodes
+    (the policy is reset once per seed, not twice); the method column says exact or
+    numerical."""
+    from platoon_env.analysis import evaluation as ev
+    from platoon_env.analysis.rollout import FunctionPolicy
+
+    resets: list[int] = []
+
+    class Count(FunctionPolicy):
+        def reset(self, env: Any) -> None:
+            resets.append(1)
+
+    still = Count(lambda obs: {a: np.zeros(1) for a in obs}, "still")
+    row = ev.evaluate([still], [make_config("paper_random", dt=0.5)], seeds=[0, 1]).rows[0]
+    assert len(resets) == 2 and row["nash_conv_method"] == "closed-form LQ (exact)"
+    row = ev.evaluate([still], [paper_example(dt=0.5, collision_avoidance="terminal")]).rows[0]
+    assert row["nash_conv_method"].endswith(" (numerical)") and not row.get("error_type")
+
+
+def test_formats_of_the_table(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """_fmt's number formats, Markdown columns (given, or every column but the skipped
+    and per-vehicle NashConv ones; a missing value as '-'), CSV lines ending in \\n, JSON
+    of numpy scalars, indented one space, written into a new nested folder and read back
+    whole."""
+    from platoon_env.analysis import evaluation as ev
+
+    assert [ev._fmt(v) for v in (0.0, 1.0, 1.5, -2.25, 12345.0, 0.12345, 2e-4, math.nan,
+                                 None, 3, "a")] == [
+        "0", "1", "1.5", "-2.25", "1.23e+04", "0.1235", "0.0002", "-", "-", "3", "a"]
+    table = ev.EvaluationTable(
+        rows=[{"policy": "p", "scenario": "s", "J_1": 1.0, "J_mean": 2.0, "nash_conv": 0.5,
+               "nash_conv_1": 0.25, "eval_time_s": 1.0, "note": None},
+              {"policy": "q", "scenario": "s", "J_1": np.float64(3.0), "extra": 7}],
+        episodes=[{"policy": "p", "seed": 1, "J": [1.0]}],
+        meta={"seeds": [np.int64(1)], "x": np.float64(math.nan), "y": np.float32(0.5)})
+    md = ev.format_markdown(table).splitlines()
+    assert md[0] == "| policy | scenario | J_1 | nash_conv | note | extra |"
+    assert md[2] == "| p | s | 1 | 0.5 | - | - |" and md[3] == "| q | s | 3 | - | - | 7 |"
+    assert ev.format_markdown(table, ["J_mean", "policy"]).splitlines()[2] == "| 2 | p |"
+    text = ev.format_csv(table)
+    assert "\r" not in text and text.splitlines()[1] == "p,s,1.0,2.0,0.5,0.25,1.0,,"
+    paths = ev.write_tables(table, tmp_path / "a" / "b", stem="t")
+    raw = paths["json"].read_text()
+    assert raw == json.dumps(ev._json_safe(table.to_dict()), indent=1)
+    assert '\n "rows": [' in raw
+    data = json.loads(raw)
+    assert data["meta"] == {"seeds": [1], "x": None, "y": 0.5}
+    back = ev.read_table(paths["json"])
+    assert back.episodes == [{"policy": "p", "seed": 1, "J": [1.0]}]
+    assert back.meta == data["meta"] and back.rows[1]["extra"] == 7
+    assert math.isnan(back.rows[0]["note"])
