@@ -27,16 +27,22 @@ from platoon_env.cli.args import (
     EXIT_RUNTIME,
     EXIT_USAGE,
     UsageError,
+    add_deprecated_alias,
+    add_progress_arguments,
+    add_set_config_arguments,
     closest,
     out_dir,
     scenario_name,
+    scenario_settings,
     seeds_arg,
+    show_progress,
 )
+from platoon_env.core.config import PlatoonConfig
 from platoon_env.zoo import evaluate
 from platoon_env.zoo.specs import SHIPPED_POLICY, default_policies, is_model_path
 
-__all__ = ["add_evaluate_arguments", "evaluate_main", "policy_arg", "run_evaluate",
-           "validate_evaluate"]
+__all__ = ["add_evaluate_arguments", "evaluate_main", "evaluation_scenarios", "policy_arg",
+           "run_evaluate", "validate_evaluate"]
 
 _GROUPS = ("all", "baselines")
 
@@ -76,9 +82,14 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
                         "*.npz), 'ppo_shipped', 'all' (every "
                         "baseline incl. closed-loop variants) or 'baselines' (every open-loop "
                         "baseline); default: every baseline and the shipped agent")
-    p.add_argument("--scenarios", nargs="+", default=["paper_random"], type=scenario_name,
-                   help="scenario presets (default: paper_random)")
-    p.add_argument("--seeds", default="10000:10100", type=seeds_arg,
+    p.add_argument("--scenario", dest="scenarios", nargs="+", action="extend", default=None,
+                   type=scenario_name, metavar="NAME",
+                   help="scenario presets, several or repeated (default: --config's, else "
+                        "paper_random)")
+    add_deprecated_alias(p, "--scenarios", "--scenario", action="extend", dest="scenarios",
+                         nargs="+", default=None, type=scenario_name)
+    add_set_config_arguments(p, scenarios="each scenario")
+    p.add_argument("--seeds", default="10000:10100", type=seeds_arg, metavar="SPEC",
                    help="env reset seeds: 'A:B' (range), 'a,b,c' or 'N' (0..N-1); default "
                         "10000:10100 (100 seeds held out from training)")
     p.add_argument("--no-nashconv", action="store_true", help="skip NashConv")
@@ -86,7 +97,8 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
                    help="also write paper-style PNGs (Fig. 2/3 per policy, Fig. 4 per scenario)")
     p.add_argument("--plot-policies", nargs="+", default=None, metavar="POLICY",
                    help="with --plots: only these policies' rollouts (default: all)")
-    p.add_argument("--out", default="out/evaluation", type=out_dir, help="output folder")
+    p.add_argument("--out", default="out/evaluation", type=out_dir, metavar="DIR",
+                   help="output folder (default: out/evaluation)")
     p.add_argument("--stem", default="evaluation", type=_stem,
                    help="file name stem of the tables")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
@@ -99,6 +111,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 if some policy raised (its row is an error row; "
                         "without --strict the table is written and the status is 0)")
+    add_progress_arguments(p)
     return p
 
 
@@ -132,6 +145,7 @@ def validate_evaluate(args: argparse.Namespace) -> list[str]:
     from platoon_env.zoo.specs import spec_label
 
     policies = _expand_policies(args.policies)
+    evaluation_scenarios(args)
     files = tuple(f"{args.stem}.{ext}" for ext in ("md", "csv", "json"))
     problem = check_output_dir(args.out, files=files)
     plots = Path(args.out) / "plots"
@@ -151,6 +165,39 @@ def validate_evaluate(args: argparse.Namespace) -> list[str]:
 
             verify_model_file(shipped_model_path() if spec == SHIPPED_POLICY else spec)
     return policies
+
+
+def evaluation_scenarios(args: argparse.Namespace) -> list[str | PlatoonConfig]:
+    """The scenarios of ``--scenario``, ``--set`` and ``--config``: the preset names
+    themselves when no field is overridden, else each preset's variant config (the
+    table's ``meta["scenarios"][name]["config"]`` shows its fields).
+
+    Raises:
+        UsageError: a misspelt field (with the nearest names), a value a config refuses,
+            or a bad ``--config`` file.
+    """
+    names, overrides = scenario_settings(args, args.scenarios)
+    if not overrides:  # names: the table and its seeds exactly as before --set existed
+        return list(names)
+    from platoon_env.core.scenarios import make_config
+
+    return [make_config(n, **overrides) for n in names]
+
+
+def _describe(scenarios: Sequence[str | PlatoonConfig]) -> str:
+    """``['paper_random']``, and for variants the fields that differ from the preset."""
+    from platoon_env.core.scenarios import make_config
+
+    names = [s if isinstance(s, str) else s.name for s in scenarios]
+    first = scenarios[0]
+    if isinstance(first, str):
+        return str(names)
+    try:
+        preset = make_config(first.name).to_dict()
+    except ValueError:  # --set name=...: no preset to compare with
+        return f"{names} (a variant)"
+    changed = {k: v for k, v in first.to_dict().items() if preset.get(k) != v}
+    return f"{names} ({', '.join(f'{k}={v}' for k, v in changed.items())})"
 
 
 def _expand_policies(specs: Sequence[str] | None) -> list[str]:
@@ -180,10 +227,17 @@ def run_evaluate(args: argparse.Namespace) -> int:
     except (ModelFileError, FileNotFoundError) as exc:
         print(f"platoon-env evaluate: error: {exc}", file=sys.stderr)
         return EXIT_RUNTIME
+    try:
+        scenarios = evaluation_scenarios(args)
+    except UsageError as exc:
+        print(f"platoon-env evaluate: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     seeds = list(args.seeds)
     rolls: dict[tuple[str, str], list[Rollout]] | None = {} if args.plots else None
-    print(f"evaluating {len(policies)} policies on {args.scenarios}, {len(seeds)} seeds",
-          flush=True)
+    progress = show_progress(args)
+    if not getattr(args, "quiet", False):
+        print(f"evaluating {len(policies)} policies on {_describe(scenarios)}, "
+              f"{len(seeds)} seeds", flush=True)
     t0 = time.perf_counter()
     if getattr(args, "ray", None) is not None:  # --ray [ADDRESS]
         from platoon_env.frameworks.ray_eval import RAY_MISSING, evaluate_ray, ray_available
@@ -191,13 +245,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
         if not ray_available():
             print(f"error: --ray: {RAY_MISSING}", file=sys.stderr)
             return 2
-        table = evaluate_ray(policies, args.scenarios, seeds, nashconv=not args.no_nashconv,
-                             progress=True, rollouts=rolls,
+        table = evaluate_ray(policies, scenarios, seeds, nashconv=not args.no_nashconv,
+                             progress=progress, rollouts=rolls,
                              address=None if args.ray == "local" else args.ray,
                              timeout_s=getattr(args, "ray_timeout", 60.0))
     else:
-        table = evaluate(policies, args.scenarios, seeds, nashconv=not args.no_nashconv,
-                         progress=True, rollouts=rolls)
+        table = evaluate(policies, scenarios, seeds, nashconv=not args.no_nashconv,
+                         progress=progress, rollouts=rolls)
     print(format_markdown(table))
     from platoon_env.reports.reproduction import staged_folder
 
@@ -215,7 +269,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     print("wrote " + ", ".join(str(out / p.name) for p in paths.values()))
     if rolls is not None:
         print(f"wrote {len(figs)} figures to {out / 'plots'}")
-    print(f"evaluation took {time.perf_counter() - t0:.1f} s")
+    if not getattr(args, "quiet", False):
+        print(f"evaluation took {time.perf_counter() - t0:.1f} s")
     report_errors(table)
     return 1 if table.errors and args.strict else 0
 

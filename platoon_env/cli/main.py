@@ -31,8 +31,10 @@ from platoon_env.cli.args import (
     EXIT_RUNTIME,
     EXIT_USAGE,
     UsageError,
+    add_progress_arguments,
     non_negative_int,
     out_dir,
+    show_progress,
 )
 
 
@@ -41,7 +43,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     res = reproduce(args.out, n_random=args.n_random, dt=args.dt,
                     nashconv=not args.no_nashconv, include_rl=not args.no_rl,
-                    quiet=args.quiet)
+                    quiet=not show_progress(args))
     print(f"\nreport: {res.out / 'report.md'}")
     for c in res.claims:
         print(f"  [{c.verdict}] {c.claim}")
@@ -103,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "multi-agent RL environment: reproduce the paper, train, evaluate, "
                     "benchmark.",
     )
+    from platoon_env._version import __version__
+
+    p.add_argument("--version", action="version", version=f"platoon-env {__version__}",
+                   help="print 'platoon-env VERSION' and exit")
     p.add_argument("--dry-run", action="store_true",
                    help="check the arguments, output locations and input files, then stop "
                         "(exit 0 when the command would start)")
@@ -116,16 +122,16 @@ def build_parser() -> argparse.ArgumentParser:
                     "compare every baseline and the shipped RL agent on it and on seeded "
                     "random scenarios, and write a Markdown report of which claims the env "
                     "confirms.")
-    r.add_argument("--out", default="out", type=out_dir,
+    r.add_argument("--out", default="out", type=out_dir, metavar="DIR",
                    help="output folder (default: out); written atomically: the report and "
                         "its figures and tables appear together at the end, or not at all")
-    r.add_argument("--n-random", type=non_negative_int, default=20,
+    r.add_argument("--n-random", type=non_negative_int, default=20, metavar="N",
                    help="seeded random scenarios around the paper example (default: 20)")
     r.add_argument("--dt", type=_paper_dt, default=0.01,
                    help="env step of the paper example [s] (default: 0.01)")
     r.add_argument("--no-nashconv", action="store_true", help="skip NashConv columns")
     r.add_argument("--no-rl", action="store_true", help="leave the shipped RL agent out")
-    r.add_argument("--quiet", action="store_true", help="no progress output")
+    add_progress_arguments(r)
     r.set_defaults(func=_reproduce)
 
     from platoon_env.cli.train import add_train_arguments  # imports no torch

@@ -25,13 +25,21 @@ from platoon_env.cli.args import (
     EXIT_RUNTIME,
     EXIT_USAGE,
     UsageError,
+    add_deprecated_alias,
+    add_progress_arguments,
+    add_set_config_arguments,
+    check_config_fields,
     closest,
-    existing_file,
+    field_value,
     non_negative_int,
     out_dir,
     parse_seeds,
+    read_config_file,
     scenario_name,
+    scenario_settings,
+    scenario_variant,
     seeds_arg,
+    show_progress,
 )
 
 __all__ = [
@@ -47,19 +55,6 @@ __all__ = [
 ]
 
 LAW_CHOICES = ("lq_hold", "lq_v2v", "none")
-
-
-def _kv(text: str) -> tuple[str, Any]:
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    key, value = text.split("=", 1)
-    if not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r} (no key)")
-    try:
-        parsed: Any = json.loads(value)
-    except (json.JSONDecodeError, RecursionError):
-        parsed = value
-    return key.strip(), parsed
 
 
 def positive_int(text: str) -> int:
@@ -97,13 +92,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "(default: paper_random; with imperfect information: "
                         "paper_random_realistic, leader_braking_realistic, "
                         "leader_braking_plf)")
-    p.add_argument("--set", dest="scenario_overrides", type=_kv, action="append", default=[],
-                   metavar="FIELD=VALUE",
-                   help="override a scenario config field (JSON value), repeatable, e.g. "
-                        "--set effort='\"relative\"'; the information options too: "
-                        "--set v2v_delay=1 --set packet_loss=0.1 --set "
-                        "'sensor_noise=[0.1,0.1,0.2]' --set topology=two_predecessor "
-                        "(docs/information.md)")
+    add_set_config_arguments(
+        p, config_help="JSON file of training settings (TrainConfig fields, or a run's "
+        "train_config.json), or a JSON object of scenario config fields (PlatoonConfig, "
+        "e.g. {\"tau\": 0.6}: the --set fields); command-line options override it")
     p.add_argument("--steps", dest="total_timesteps", type=positive_int, default=None,
                    help="total SB3 timesteps, one per follower and env step "
                         "(default: the shipped setting)")
@@ -126,36 +118,35 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--reward", choices=("lq_shaped", "shaped", "terminal"), default=None,
                    help="training reward: terminal-mode rewards plus the LQ cost-to-go "
                         "potential (lq_shaped, default), the env's shaped mode, or terminal")
-    p.add_argument("--hp", dest="hyperparams", type=_kv, action="append", default=[],
+    p.add_argument("--hp", dest="hyperparams", type=field_value, action="append", default=[],
                    metavar="KEY=VALUE",
                    help="algorithm hyper-parameter (JSON value), repeatable, e.g. --hp "
                         "n_epochs=5 --hp learning_rate=3e-4")
-    p.add_argument("--policy-kw", dest="policy_kwargs", type=_kv, action="append", default=[],
-                   metavar="KEY=VALUE",
+    p.add_argument("--policy-kw", dest="policy_kwargs", type=field_value, action="append",
+                   default=[], metavar="KEY=VALUE",
                    help="policy keyword (JSON value), e.g. --policy-kw 'net_arch=[128,128]'")
     p.add_argument("--lr-schedule", choices=("linear", "constant"), default=None,
                    help="learning-rate schedule (default: linear to 0)")
     p.add_argument("--eval-freq", type=non_negative_int, default=None,
                    help="timesteps between evaluations on held-out seeds (0: only at the "
                         "end)")
-    p.add_argument("--eval-seeds", type=seeds_arg, default=None,
-                   help="held-out evaluation seeds, 'A:B' (range) or 'a,b,c' "
+    p.add_argument("--seeds", dest="eval_seeds", type=seeds_arg, default=None, metavar="SPEC",
+                   help="held-out evaluation seeds, 'A:B' (range), 'a,b,c' or 'N' (0..N-1) "
                         "(default: 20000:20020)")
+    add_deprecated_alias(p, "--eval-seeds", "--seeds", dest="eval_seeds", type=seeds_arg,
+                         default=None)
     p.add_argument("--checkpoint-freq", type=non_negative_int, default=None,
                    help="timesteps between checkpoints (0: none)")
     p.add_argument("--threads", dest="torch_threads", type=positive_int, default=None,
                    help="torch threads (default: 1)")
-    p.add_argument("--config", type=existing_file, default=None,
-                   help="JSON file of training settings (TrainConfig fields, or a run's "
-                        "train_config.json); command-line options override it")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue a run to --steps in total: a run directory (its newest "
                         "checkpoint, e.g. after Ctrl-C) or a checkpoint .zip (with its "
                         ".vecnormalize.pkl); its train_config.json is the default config "
                         "and its directory the default --out")
-    p.add_argument("--out", type=out_dir, default=None,
+    p.add_argument("--out", type=out_dir, default=None, metavar="DIR",
                    help="run directory (default: runs/ppo, or the resumed run's)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_arguments(p)
     return p
 
 
@@ -163,39 +154,6 @@ def _run_dir_of(resume: Path) -> Path:
     if resume.is_dir():
         return resume
     return resume.parent.parent if resume.parent.name == "checkpoints" else resume.parent
-
-
-def check_config_fields(overrides: dict[str, Any], option: str = "--set") -> None:
-    """:class:`UsageError` naming the first key of ``overrides`` that is no
-    :class:`~platoon_env.core.config.PlatoonConfig` field, with the nearest valid names."""
-    import dataclasses
-
-    from platoon_env.core.config import PlatoonConfig
-
-    fields = [f.name for f in dataclasses.fields(PlatoonConfig)]
-    for key in overrides:
-        if key not in fields:
-            raise UsageError(f"argument {option}: {key!r} is not a scenario config field"
-                             f"{closest(key, fields)} (fields: "
-                             "platoon_env.core.config.PlatoonConfig)")
-
-
-def _read_config_file(source: Path, option: str = "--config") -> dict[str, Any]:
-    try:
-        d = json.loads(Path(source).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"argument {option}: cannot read {str(source)!r}: {exc}") from None
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise UsageError(f"argument {option}: {str(source)!r} is not JSON ({exc}; "
-                         "truncated?)") from None
-    d = d.get("train_config", d) if isinstance(d, dict) else d
-    if not isinstance(d, dict):
-        raise UsageError(f"argument {option}: {str(source)!r} holds a JSON "
-                         f"{type(d).__name__}, not an object of training settings")
-    for key in ("scenario_overrides", "hyperparams", "policy_kwargs"):
-        if not isinstance(d.get(key, {}), dict):
-            raise UsageError(f"argument {option}: {str(source)!r}: {key} must be an object")
-    return dict(d)
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
@@ -216,7 +174,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         if cand.exists():
             source = cand
     if source is not None:
-        base = _read_config_file(Path(source), "--config" if args.config else "--resume")
+        base = read_config_file(Path(source), "--config" if args.config else "--resume")
     for key in ("algo", "scenario", "total_timesteps", "seed", "n_platoons", "action_bound",
                 "residual_scale", "observation", "reward", "lr_schedule", "eval_freq",
                 "checkpoint_freq", "torch_threads"):
@@ -237,12 +195,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     overrides = base.get("scenario_overrides", {})
     check_config_fields(overrides, option)
     if overrides:
-        from platoon_env.core.scenarios import make_config
-
-        try:  # the field's own check, reported as the option that set it
-            make_config(str(base.get("scenario", "paper_random")), **overrides)
-        except (ValueError, TypeError) as exc:
-            raise UsageError(f"argument {option}: {exc}") from None
+        scenario_variant(str(base.get("scenario", "paper_random")), overrides, option)
     try:
         return TrainConfig.from_dict(base)
     except (ValueError, TypeError) as exc:
@@ -323,7 +276,7 @@ def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
         except UsageError as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             raise SystemExit(EXIT_USAGE) from None
-        run_training(pc, out, progress=not args.no_progress,
+        run_training(pc, out, progress=show_progress(args),
                      command=" ".join(shlex.quote(a) for a in [prog, *sys.argv[1:]]))
         return 0
     from platoon_env.rl.checkpoints import CheckpointError, TrainingTerminated
@@ -343,7 +296,7 @@ def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
         return 0
     command = " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]])
     try:
-        train(tc, out, resume=bundle, progress_bar=not args.no_progress,
+        train(tc, out, resume=bundle, progress_bar=show_progress(args),
               command=command)
     except TrainingTerminated as exc:
         raise _interrupted(prog, out, exc.signum) from None
@@ -374,14 +327,15 @@ def add_best_response_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                    help="the others' controller, repeatable (default: paper_nash and "
                         "nash_discrete)")
     p.add_argument("--vehicle", type=positive_int, default=4, help="the learner (default 4)")
-    p.add_argument("--scenario", default="paper_random", type=scenario_name,
-                   help="scenario (default paper_random)")
+    p.add_argument("--scenario", default=None, type=scenario_name, metavar="NAME",
+                   help="scenario preset (default: --config's, else paper_random)")
+    add_set_config_arguments(p)
     p.add_argument("--steps", type=positive_int, default=None,
                    help="PPO timesteps per baseline (default: the BRConfig setting)")
     p.add_argument("--seed", type=non_negative_int, default=0,
                    help="training seed (default 0)")
-    p.add_argument("--seeds", type=seeds_arg, default=None,
-                   help="evaluation seeds (default 10000:10100)")
+    p.add_argument("--seeds", type=seeds_arg, default=None, metavar="SPEC",
+                   help="evaluation seeds, 'A:B', 'a,b,c' or 'N' (default 10000:10100)")
     p.add_argument("--observation", choices=("plain", "baseline", "strategy"), default=None,
                    help="the learner's observation (platoon_env.rl.br_vec_env; default: "
                         "strategy)")
@@ -392,16 +346,17 @@ def add_best_response_arguments(p: argparse.ArgumentParser) -> argparse.Argument
                    help="no residual: the learner's action is its whole input")
     p.add_argument("--pool", type=positive_int, default=None,
                    help="training initial states (default 2048)")
-    p.add_argument("--out", type=out_dir, default=Path("runs/best_response"),
+    p.add_argument("--out", type=out_dir, default=Path("runs/best_response"), metavar="DIR",
                    help="output folder (default runs/best_response)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress_arguments(p)
     return p
 
 
-def validate_best_response(args: argparse.Namespace) -> None:
+def validate_best_response(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
     """The best-response options checked before any training (:class:`UsageError`):
-    known baselines, a learner that is a follower of the scenario, a writable
-    ``--out``."""
+    known baselines, the scenario and its ``--set`` / ``--config`` fields, a learner that
+    is a follower of the scenario, a writable ``--out``. Returns the scenario
+    and its overrides (:func:`~platoon_env.cli.args.scenario_settings`)."""
     from platoon_env.baselines import available_baselines
     from platoon_env.core.files import check_output_dir
     from platoon_env.core.scenarios import make_config
@@ -410,13 +365,16 @@ def validate_best_response(args: argparse.Namespace) -> None:
     for b in args.baselines or []:
         if b not in known:
             raise UsageError(f"argument --baseline: unknown baseline {b!r}{closest(b, known)}")
-    n = make_config(args.scenario).n_followers
+    names, overrides = scenario_settings(args, [args.scenario] if args.scenario else None)
+    name = names[0]
+    n = make_config(name, **overrides).n_followers
     if args.vehicle > n:
         raise UsageError(f"argument --vehicle: {args.vehicle} is not a follower of "
-                         f"{args.scenario!r} (1..{n})")
+                         f"{name!r} (1..{n})")
     problem = check_output_dir(args.out, files=("best_response.json",))
     if problem is not None:
         raise UsageError(f"argument --out: {problem}")
+    return name, overrides
 
 
 def run_best_response(args: argparse.Namespace,
@@ -424,15 +382,17 @@ def run_best_response(args: argparse.Namespace,
     """Handler of :func:`add_best_response_arguments`: trains one best response per
     baseline and prints the learned gain next to the exact one."""
     try:
-        validate_best_response(args)
+        scenario, overrides = validate_best_response(args)
     except UsageError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(EXIT_USAGE) from None
     from platoon_env.rl.br_training import BRConfig, format_br_result, train_best_response
     from platoon_env.zoo import as_factory
 
-    kw: dict[str, Any] = {"vehicle": args.vehicle, "scenario": args.scenario,
+    kw: dict[str, Any] = {"vehicle": args.vehicle, "scenario": scenario,
                           "seed": args.seed}
+    if overrides:
+        kw["scenario_overrides"] = overrides
     if args.steps is not None:
         kw["total_timesteps"] = args.steps
     if args.seeds is not None:
@@ -451,7 +411,7 @@ def run_best_response(args: argparse.Namespace,
             bc = BRConfig(baseline=baseline, **kw)
             results.append(train_best_response(bc, args.out, baseline=as_factory(baseline),
                                                verbose=False,
-                                               progress_bar=not args.no_progress))
+                                               progress_bar=show_progress(args)))
             print(format_br_result(results[-1]), flush=True)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

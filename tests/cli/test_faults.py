@@ -25,7 +25,7 @@ pytest.importorskip("baselines")
 FAST_EVAL = ["--seeds", "1", "--no-nashconv"]
 # the smallest run the train command takes: one platoon of 4 followers, one PPO rollout
 # of 100 steps per sub-env (400 timesteps) per update
-TINY = ["--platoons", "1", "--eval-freq", "0", "--eval-seeds", "0:2", "--residual", "none",
+TINY = ["--platoons", "1", "--eval-freq", "0", "--seeds", "0:2", "--residual", "none",
         "--hp", "batch_size=400", "--no-progress"]
 ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 

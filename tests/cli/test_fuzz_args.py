@@ -45,6 +45,8 @@ def _paths(base: Path) -> st.SearchStrategy[str]:
         str(base / "new"), str(base / "a_file"), str(base / "a_file" / "under"),
         str(base / "a_dir"), str(base / "a_dir" / "report.md"), str(base / "bad.json"),
         str(base / "good.json"), str(base / "agent.zip"), str(base / "agent.zip"),
+        str(base / "scenario.json"), str(base / "run_config.json"), str(base / "list.json"),
+        str(base / "misspelt.json"),
         str(base / "agent.npz"), "", ".",
         "/", str(base / "a_dir") + "/",
     ]) | TEXT.map(lambda t: str(base / "fuzz" / t) if t else t)
@@ -52,21 +54,27 @@ def _paths(base: Path) -> st.SearchStrategy[str]:
 
 OPTIONS: dict[str, dict[str, str]] = {
     "reproduce": {"--out": "path", "--n-random": "number", "--dt": "number",
-                  "--no-nashconv": "flag", "--no-rl": "flag", "--quiet": "flag"},
+                  "--no-nashconv": "flag", "--no-rl": "flag", "--quiet": "flag",
+                  "--progress": "flag", "--no-progress": "flag"},
     "train": {"--algo": "name", "--scenario": "name", "--set": "kv", "--steps": "number",
               "--seed": "number", "--platoons": "number", "--action-bound": "number",
               "--residual": "name", "--residual-scale": "number", "--observation": "name",
               "--reward": "name", "--hp": "kv", "--policy-kw": "kv", "--lr-schedule": "name",
-              "--eval-freq": "number", "--eval-seeds": "seeds", "--checkpoint-freq": "number",
-              "--threads": "number", "--config": "path", "--resume": "path", "--out": "path",
-              "--no-progress": "flag"},
+              "--eval-freq": "number", "--eval-seeds": "seeds", "--seeds": "seeds",
+              "--checkpoint-freq": "number", "--threads": "number", "--config": "path",
+              "--resume": "path", "--out": "path", "--no-progress": "flag", "--progress": "flag",
+              "--quiet": "flag"},
     "best-response": {"--baseline": "name", "--vehicle": "number", "--scenario": "name",
                       "--steps": "number", "--seed": "number", "--seeds": "seeds",
                       "--observation": "name", "--residual-scale": "number", "--plain": "flag",
-                      "--pool": "number", "--out": "path", "--no-progress": "flag"},
-    "evaluate": {"--policies": "names", "--scenarios": "names", "--seeds": "seeds",
+                      "--pool": "number", "--out": "path", "--no-progress": "flag",
+                      "--set": "kv", "--config": "path", "--progress": "flag",
+                      "--quiet": "flag"},
+    "evaluate": {"--policies": "names", "--scenarios": "names", "--scenario": "names",
+                 "--set": "kv", "--config": "path", "--seeds": "seeds",
                  "--no-nashconv": "flag", "--plots": "flag", "--plot-policies": "names",
-                 "--out": "path", "--stem": "text", "--strict": "flag"},
+                 "--out": "path", "--stem": "text", "--strict": "flag", "--quiet": "flag",
+                 "--no-progress": "flag"},
     "export": {"model": "paths", "--out": "path", "--check": "number", "--tolerance": "number"},
     "bench": {"--quick": "flag", "--batch": "number", "--budget": "number",
               "--repeats": "number", "--json": "path", "--no-rss": "flag", "--strict": "flag"},
@@ -102,6 +110,11 @@ def _setup(base: Path) -> None:
     (base / "a_dir" / "report.md").mkdir(parents=True, exist_ok=True)
     (base / "bad.json").write_text('{"algo": "pp')
     (base / "good.json").write_text('{"algo": "ppo"}')
+    (base / "scenario.json").write_text('{"tau": 0.6, "n_followers": 3}')
+    (base / "run_config.json").write_text(
+        '{"train_config": {"scenario": "leader_braking", "scenario_overrides": {"tau": 0.7}}}')
+    (base / "list.json").write_text('[1, 2]')
+    (base / "misspelt.json").write_text('{"tua": 0.6}')
     from platoon_env.rl.sb3_policy import shipped_model_path
 
     for ext in (".zip", ".json", ".npz"):
@@ -157,10 +170,26 @@ def test_known_bad_inputs(tmp_path) -> None:  # type: ignore[no-untyped-def]
     assert cli.main(["--dry-run", "evaluate", "--policies", "zero", "--out",
                      str(tmp_path / "new")]) == 0
     assert cli.main(["train", "--dry-run", "--out", str(tmp_path / "run")]) == 0
+    for argv in (["evaluate", "--policies", "zero", "--scenario", "paper_random",
+                  "leader_braking", "--set", "tau=0.6"],
+                 ["evaluate", "--policies", "zero", "--config", str(tmp_path / "scenario.json")],
+                 ["evaluate", "--policies", "zero", "--config",
+                  str(tmp_path / "run_config.json")],
+                 ["train", "--config", str(tmp_path / "scenario.json")],
+                 ["best-response", "--set", "tau=0.6", "--config",
+                  str(tmp_path / "run_config.json")]):
+        assert cli.main(["--dry-run", *argv, "--out", str(tmp_path / "new")]) == 0, argv
     assert not (tmp_path / "new").exists() and not (tmp_path / "run").exists()
     for argv in (["train", "--set", "tua=0.5"], ["train", "--set", "=1"],
                  ["train", "--seed", "-1"], ["train", "--config", str(tmp_path / "bad.json")],
                  ["evaluate", "--stem", "../x"], ["evaluate", "--plot-policies", "nope"],
+                 ["evaluate", "--set", "tua=0.5"], ["evaluate", "--set", "dt=0"],
+                 ["evaluate", "--config", str(tmp_path / "list.json")],
+                 ["evaluate", "--config", str(tmp_path / "bad.json")],
+                 ["evaluate", "--config", str(tmp_path / "good.json")],
+                 ["evaluate", "--config", str(tmp_path / "misspelt.json")],
+                 ["best-response", "--set", "tua=0.5"],
+                 ["best-response", "--config", str(tmp_path / "scenario.json")],
                  ["export", str(tmp_path / "x.zip")], ["export", str(tmp_path / "new")],
                  ["reproduce", "--out", str(tmp_path / "a_dir")],
                  ["bench", "--json", str(tmp_path / "a_dir")]):

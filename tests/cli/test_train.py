@@ -22,7 +22,7 @@ from platoon_env.rl import load_policy, training  # noqa: E402
 from platoon_env.rl.numpy_actor import load_agent  # noqa: E402
 
 TINY = ["--steps", "3200", "--platoons", "8", "--eval-freq", "0", "--checkpoint-freq", "1600",
-        "--eval-seeds", "0:2", "--residual", "none", "--hp", "batch_size=800", "--no-progress"]
+        "--seeds", "0:2", "--residual", "none", "--hp", "batch_size=800", "--no-progress"]
 
 
 @pytest.mark.parametrize(("argv", "name"), [
