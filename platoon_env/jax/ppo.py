@@ -21,9 +21,11 @@ Two variants (:data:`VARIANTS`):
 The law and the potential are :mod:`platoon_env.rl.laws`' tables
 (:class:`~platoon_env.rl.laws.LQTables`) evaluated in ``jax.numpy``
 (:func:`lq_hold_inputs`, :func:`lq_potential`); a parity test holds them to the numpy
-functions. Observations go through a fixed normaliser (mean and variance of the
-initial policy's observations, measured once at the start of the run), the one the
-numpy agent applies (``obs_norm`` of the bundle JSON).
+functions. Observations and rewards are normalised as SB3's ``VecNormalize`` does
+(:class:`RunningNorm`: running mean and variance of every returned observation, clip
+10; rewards divided by the running std of the discounted return, clip 10); the
+actor's statistics at an evaluation are the fixed normaliser the numpy agent applies
+(``obs_norm`` of the bundle JSON).
 
 :func:`export` writes the best (or final) actor in the numpy-inference format of
 :mod:`platoon_env.rl.numpy_actor` (``<stem>.npz``, no zip beside it), so that
@@ -86,10 +88,7 @@ _PRED = sim.OBS_FIELDS.index("pred_gap_error")
 _U_PREV = sim.OBS_FIELDS.index("predecessor_input")
 _OBS_CLIP = 10.0
 _OBS_EPS = 1e-8
-#: floor of a measured observation variance (a field constant over the first rollout)
-_MIN_VAR = 1e-6
-#: log std of the exploration noise in the measuring rollout (update 0)
-MEASURE_LOG_STD = 0.0
+_REW_CLIP = 10.0
 
 
 @dataclass
@@ -107,10 +106,11 @@ class PPOConfig:
         gamma, gae_lambda, clip_eps, vf_coef, ent_coef, max_grad_norm: PPO's.
         hidden: the MLP's hidden sizes (tanh), actor and critic alike.
         log_std_init: the Gaussian's initial log standard deviation (a learned vector).
+        norm_obs, norm_reward: VecNormalize's (:class:`RunningNorm`).
         action_bound, residual_scale: the agent's (:class:`platoon_env.rl.agent_spec.AgentSpec`).
         eval_every: updates between evaluations (0: only at the start and the end).
         eval_seeds: numpy-env seeds whose starts the evaluation runs from.
-        seed: the run's key, ``jax.random.key(seed, impl="unsafe_rbg")``.
+        seed: the run's key, ``jax.random.key(seed, impl="rbg")``.
     """
 
     variant: str = "structured"
@@ -133,6 +133,8 @@ class PPOConfig:
     log_std_init: float = -2.5
     action_bound: float = 3.0
     residual_scale: float = 0.5
+    norm_obs: bool = True
+    norm_reward: bool = True
     eval_every: int = 10
     eval_seeds: Sequence[int] = EVAL_SEEDS
     seed: int = 0
@@ -304,6 +306,38 @@ class ObsNorm(NamedTuple):
         return jnp.clip(z, -_OBS_CLIP, _OBS_CLIP)
 
 
+class RunningNorm(NamedTuple):
+    """SB3's ``VecNormalize`` statistics: running mean and variance of every observation
+    the env returns (``RunningMeanStd``, count 1e-4 at the start) and of the discounted
+    return ``ret`` accumulated forward per agent, whose standard deviation scales the
+    rewards."""
+
+    obs_mean: Array  # (D,)
+    obs_var: Array  # (D,)
+    obs_count: Array  # ()
+    ret_var: Array  # ()
+    ret_mean: Array  # ()
+    ret_count: Array  # ()
+    ret: Array  # (E, N) the running discounted return of each agent
+
+    def obs_norm(self, on: bool) -> ObsNorm:
+        if not on:
+            return ObsNorm(jnp.zeros_like(self.obs_mean), jnp.ones_like(self.obs_var) - _OBS_EPS)
+        return ObsNorm(self.obs_mean, self.obs_var)
+
+
+def _rms_update(mean: Array, var: Array, count: Array, x: Array
+                ) -> tuple[Array, Array, Array]:
+    """``RunningMeanStd.update`` with the batch x (B, ...) (Chan et al.'s parallel
+    update, population variance)."""
+    b_mean, b_var, b_n = x.mean(axis=0), x.var(axis=0), jnp.asarray(x.shape[0], jnp.float32)
+    delta = b_mean - mean
+    tot = count + b_n
+    new_mean = mean + delta * b_n / tot
+    m2 = var * count + b_var * b_n + delta ** 2 * count * b_n / tot
+    return new_mean, m2 / tot, tot
+
+
 def actor_actions(params: Params, norm: ObsNorm, obs: Array) -> Array:
     """The deterministic actions a in [-1, 1] (...,) for env observations (..., D)."""
     return jnp.clip(_mlp(params["actor"], norm(obs))[..., 0], -1.0, 1.0)
@@ -334,9 +368,10 @@ class _Agent:
 
 # ---------------------------------------------------------------------- training
 class Transition(NamedTuple):
-    obs: Array  # (T, E, N, D) env observations
+    z: Array  # (T, E, N, D) normalised observations (as the actor saw them)
     action: Array  # (T, E, N) the sampled (unclipped) actions
-    reward: Array  # (T, E, N) shaped (not scaled)
+    reward: Array  # (T, E, N) shaped, normalised (what GAE sees)
+    raw_reward: Array  # (T, E, N) shaped
     done: Array  # (T, E) the step ended the episode
 
 
@@ -374,9 +409,11 @@ def nash_tables(config: PlatoonConfig, seeds: Sequence[int]) -> tuple[np.ndarray
 
 
 def _key(seed: int) -> Array:
-    # RngBitGenerator keys: a deterministic stream that compiles in a fraction of
-    # threefry's time on CPU (the training program draws in many places)
-    return jax.random.key(seed, impl="unsafe_rbg")
+    # "rbg": XLA's RngBitGenerator draws the bits (it compiles in a fraction of
+    # threefry's time on CPU, and the program draws in many places) while split stays
+    # threefry: "unsafe_rbg"'s cheap split does not promise independent streams, and
+    # exploration noise correlated across the scan's steps biases the policy gradient.
+    return jax.random.key(seed, impl="rbg")
 
 
 def _eval_setup(pc: PPOConfig) -> tuple[PlatoonJaxEnv, Array, float]:
@@ -416,10 +453,12 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
     dtype = env.dtype
 
     def lr(count: Array) -> Array:
-        steps_per_update = pc.n_epochs * pc.n_minibatches
         if pc.lr_schedule == "constant":
             return jnp.asarray(pc.learning_rate)
-        frac = 1.0 - (count // steps_per_update) / U
+        # SB3's progress_remaining: 1 - timesteps collected so far / total, read after
+        # the update's rollout (so the first update already runs at 1 - 1/U)
+        j = count // (pc.n_epochs * pc.n_minibatches) + 1
+        frac = jnp.maximum(1.0 - j * pc.timesteps_per_update / pc.total_timesteps, 0.0)
         return pc.learning_rate * frac
 
     tx = optax.chain(optax.clip_by_global_norm(pc.max_grad_norm),
@@ -442,31 +481,66 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
         new = jax.tree.map(lambda a_, b_: jnp.where(done, a_, b_), st_re, new)
         return new, jnp.where(done, env.observations_of(st_re), obs_new), r, done
 
-    def rollout_phase(params: Params, norm: ObsNorm, log_std: Array, st: EnvState,
-                      key: Array) -> tuple[EnvState, Array, Transition]:
+    def normalise_obs(nz: RunningNorm, obs: Array) -> tuple[RunningNorm, Array]:
+        """VecNormalize: the statistics take the returned observations (the next
+        episode's first at an end) and then normalise them."""
+        if pc.norm_obs:
+            m, v, c = _rms_update(nz.obs_mean, nz.obs_var, nz.obs_count,
+                                  obs.reshape(-1, obs.shape[-1]))
+            nz = nz._replace(obs_mean=m, obs_var=v, obs_count=c)
+        return nz, nz.obs_norm(pc.norm_obs)(obs)
+
+    def normalise_reward(nz: RunningNorm, reward: Array, done: Array
+                         ) -> tuple[RunningNorm, Array]:
+        """VecNormalize: rewards (E, N) divided by the running std of the forward
+        discounted return, then clipped; the return restarts at an episode's end."""
+        if not pc.norm_reward:
+            return nz, reward
+        ret = nz.ret * pc.gamma + reward
+        m, v, c = _rms_update(nz.ret_mean, nz.ret_var, nz.ret_count, ret.reshape(-1))
+        r = jnp.clip(reward / jnp.sqrt(v + _OBS_EPS), -_REW_CLIP, _REW_CLIP)
+        return nz._replace(ret_mean=m, ret_var=v, ret_count=c,
+                           ret=jnp.where(done[:, None], 0.0, ret)), r
+
+    def rollout_phase(params: Params, nz: RunningNorm, st: EnvState, key: Array
+                      ) -> tuple[EnvState, RunningNorm, Array, Transition]:
         """T steps of the E platoons. Platoons whose episode has ended start from one
         start drawn for this rollout; one that ends twice within a rollout (only with
-        rollout_len > K or terminate_on_collision) restarts from the same start."""
+        rollout_len > K or terminate_on_collision) restarts from the same start.
+        Transitions hold the observations normalised as they were returned (SB3's
+        rollout buffer) and the normalised rewards."""
         k_re, key = jax.random.split(key)
         re = jax.vmap(reset_one)(jax.random.split(k_re, 2 * E))
         fresh = jax.tree.map(lambda x: x[:E], re)
         st_re = jax.tree.map(lambda x: x[E:], re)
+        started = st.done
         st = jax.tree.map(lambda a_, b_: jnp.where(
             st.done.reshape((E,) + (1,) * (a_.ndim - 1)), a_, b_), fresh, st)
         obs = jax.vmap(env.observations_of)(st)
+        # the first rollout's starts enter the statistics (VecNormalize.reset); later
+        # starts were counted when the step that ended the episode returned them
+        nz_reset, z_reset = normalise_obs(nz, obs)
+        nz = jax.tree.map(lambda a_, b_: jnp.where(started.all(), a_, b_), nz_reset, nz)
+        z = nz.obs_norm(pc.norm_obs)(obs)
+        z = jnp.where(started.all(), z_reset, z)
+        log_std = params["log_std"][0]
 
-        def body(c: tuple[EnvState, Array, Array], _: Any
-                 ) -> tuple[tuple[EnvState, Array, Array], Transition]:
-            st, obs, key = c
+        def body(c: tuple[EnvState, Array, Array, RunningNorm, Array], _: Any
+                 ) -> tuple[tuple[EnvState, Array, Array, RunningNorm, Array], Transition]:
+            st, obs, z, nz, key = c
             key, k_a, k_e = jax.random.split(key, 3)
-            mean = _mlp(params["actor"], norm(obs))[..., 0]
+            mean = _mlp(params["actor"], z)[..., 0]
             a = mean + jnp.exp(log_std) * jax.random.normal(k_a, mean.shape)
             st2, obs2, r, done = jax.vmap(env_step)(st, obs, a, jax.random.split(k_e, E),
                                                     st_re)
-            return (st2, obs2, key), Transition(obs, a, r, done)
+            nz, z2 = normalise_obs(nz, obs2)
+            nz, r_n = normalise_reward(nz, r, done)
+            return (st2, obs2, z2, nz, key), Transition(z, a, r_n, r, done)
 
-        (st, obs, _), traj = jax.lax.scan(body, (st, obs, key), None, length=T)
-        return st, obs, traj
+        (st, _, z_last, nz, _), traj = jax.lax.scan(body, (st, obs, z, nz, key), None,
+                                                    length=T)
+        return st, nz, z_last, traj
+
 
     def gae(reward: Array, value: Array, done: Array, last_value: Array
             ) -> tuple[Array, Array]:
@@ -505,35 +579,16 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
             progress({"timesteps": int(i) * pc.timesteps_per_update,
                       "J_mean": float(J), "gap": float(J) / nash_J - 1.0})
 
-    def returns_std(reward: Array, done: Array) -> Array:
-        def disc(c: Array, t: tuple[Array, Array]) -> tuple[Array, Array]:
-            r, d = t
-            c = r + pc.gamma * c * (1.0 - d[:, None].astype(jnp.float32))
-            return c, c
-
-        _, G = jax.lax.scan(disc, jnp.zeros((E, n)), (reward, done), reverse=True)
-        return jnp.maximum(G.std(), 1e-6)
-
     def train_update(c: Carry, i: Array) -> tuple[Carry, Array]:
-        params, opt, norm, st, key, scale = c[:6]
+        params, opt, nz, st, key = c[:5]
         key, k_roll, k_perm = jax.random.split(key, 3)
-        # Update 0 only measures: the observation normaliser and the reward scale come
-        # from one rollout of the law alone (or zero inputs) plus unit exploration noise
-        # (the initial normaliser, variance 1e12, shows the actor zeros), and stay fixed
-        # after it, so the actor's inputs and the critic's targets keep their meaning.
-        first = i == 0
-        log_std_b = jnp.where(first, MEASURE_LOG_STD, params["log_std"][0])
-        st, obs_last, traj = rollout_phase(params, norm, log_std_b, st, k_roll)
-        o = traj.obs.reshape(samples, D)
-        measured = ObsNorm(o.mean(axis=0), jnp.maximum(o.var(axis=0), _MIN_VAR))
-        norm = jax.tree.map(lambda m, n_: jnp.where(first, m, n_), measured, norm)
-        scale = jnp.where(first, 1.0 / returns_std(traj.reward, traj.done), scale)
-        z = norm(traj.obs)
+        st, nz, z_last, traj = rollout_phase(params, nz, st, k_roll)
+        z = traj.z
         mean = _mlp(params["actor"], z)[..., 0]
         logp = _log_prob(traj.action, mean, params["log_std"][0])
         value = _mlp(params["critic"], z)[..., 0]
-        last_v = _mlp(params["critic"], norm(obs_last))[..., 0]
-        adv, ret = gae(traj.reward * scale, value, traj.done, last_v)
+        last_v = _mlp(params["critic"], z_last)[..., 0]
+        adv, ret = gae(traj.reward, value, traj.done, last_v)
         flat = (z.reshape(samples, D), traj.action.reshape(samples),
                 logp.reshape(samples), adv.reshape(samples), ret.reshape(samples))
 
@@ -552,26 +607,28 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
             c, l_ = jax.lax.scan(step, c, batches)
             return c, l_.mean(axis=0)
 
-        (new_params, new_opt), l_ = jax.lax.scan(epoch, (params, opt),
-                                                 jax.random.split(k_perm, pc.n_epochs))
-        params, opt = jax.tree.map(lambda o_, n_: jnp.where(first, o_, n_), (params, opt),
-                                   (new_params, new_opt))
-        ep_ret = traj.reward.sum(axis=0).mean()  # the mean shaped return of a rollout
-        return (params, opt, norm, st, key, scale, *c[6:]), jnp.concatenate(
+        (params, opt), l_ = jax.lax.scan(epoch, (params, opt),
+                                         jax.random.split(k_perm, pc.n_epochs))
+        ep_ret = traj.raw_reward.sum(axis=0).mean()  # the mean shaped return of a rollout
+        return (params, opt, nz, st, key, *c[5:]), jnp.concatenate(
             [l_.mean(axis=0), ep_ret[None]])
 
     def train_fn(key: Array) -> dict[str, Any]:
         k_init, key = jax.random.split(key)
         params = init_params(k_init, D, pc.hidden, pc.log_std_init)
         opt = tx.init(params)
-        norm = ObsNorm(jnp.zeros(D, jnp.float32), jnp.full(D, 1e12, jnp.float32))
+        f32 = jnp.float32
+        nz = RunningNorm(jnp.zeros(D, f32), jnp.ones(D, f32), jnp.asarray(1e-4, f32),
+                         jnp.asarray(1.0, f32), jnp.asarray(0.0, f32), jnp.asarray(1e-4, f32),
+                         jnp.zeros((E, n), f32))
         # a finished episode: the first rollout starts every platoon afresh
         st = jax.vmap(lambda _: env.reset_to(env.params.x0)._replace(
             done=jnp.asarray(True)))(jnp.arange(E))
         every = pc.eval_every if pc.eval_every > 0 else U
 
         def it(c: Carry, i: Array) -> tuple[Carry, tuple[Array, Array]]:
-            params, norm, best, best_norm, best_J = c[0], c[2], c[6], c[7], c[8]
+            params, nz, best, best_norm, best_J = c[0], c[2], c[5], c[6], c[7]
+            norm = nz.obs_norm(pc.norm_obs)
             evaluated = (i % every == 0) | (i == U)
             J = jax.lax.cond(evaluated, lambda: evaluate(params, norm),
                              lambda: jnp.asarray(jnp.inf, jnp.float32))
@@ -580,17 +637,19 @@ def make_train(pc: PPOConfig, progress: Callable[[dict[str, Any]], None] | None 
             better = J < best_J
             best = jax.tree.map(lambda b, p: jnp.where(better, p, b), best, params)
             best_norm = jax.tree.map(lambda b, p: jnp.where(better, p, b), best_norm, norm)
-            c = (*c[:6], best, best_norm, jnp.minimum(J, best_J))
+            c = (*c[:5], best, best_norm, jnp.minimum(J, best_J))
             c, losses = jax.lax.cond(i < U, lambda: train_update(c, i),
                                      lambda: (c, jnp.zeros(3, jnp.float32)))
             return c, (losses, J)
 
-        init: Carry = (params, opt, norm, st, key, jnp.asarray(1.0, jnp.float32),
-                       params, norm, jnp.asarray(jnp.inf, jnp.float32))
+        init: Carry = (params, opt, nz, st, key, params, nz.obs_norm(pc.norm_obs),
+                       jnp.asarray(jnp.inf, jnp.float32))
         scanned: Any = jax.lax.scan(it, init, jnp.arange(U + 1))
         c, (losses, Js) = scanned
-        return {"params": c[0], "best_params": c[6], "best_norm": c[7], "norm": c[2],
-                "best_J": c[8], "Js": Js, "losses": losses[:-1]}
+        return {"params": c[0], "best_params": c[5], "best_norm": c[6],
+                "norm": c[2].obs_norm(pc.norm_obs), "best_J": c[7], "Js": Js,
+                "losses": losses[:-1]}
+
 
     return train_fn, nash_J
 
