@@ -83,6 +83,13 @@ CORE: dict[str, list[str]] = {
     "baselines/nash.py": ["tests/baselines/test_nash.py"],
     "platoon_env/envs/vector.py": ["tests/envs/test_vector.py", "tests/core/test_information.py"],
     "platoon_env/rl/vec_env.py": ["tests/rl/test_vec_env.py", "tests/core/test_information.py"],
+    # where the numbers are aggregated and reported (issue 24)
+    "platoon_env/analysis/rollout.py": ["tests/analysis/test_rollout.py",
+                                        "tests/analysis/test_evaluation.py"],
+    "platoon_env/analysis/evaluation.py": ["tests/analysis/test_evaluation.py",
+                                           "tests/analysis/test_nashconv_reuse.py"],
+    "platoon_env/reports/robustness.py": ["tests/reports/test_robustness.py"],
+    "platoon_env/reports/baselines_table.py": ["tests/reports/test_baselines_table.py"],
 }
 #: Tests left out of every session: three PPO trainings that check reproducibility,
 #: not the env (the PPO rollout test of the SB3 VecEnv's episode ends stays in).
@@ -182,6 +189,7 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
+_ROL, _EV = "platoon_env.analysis.rollout", "platoon_env.analysis.evaluation"
 _SIM, _ONE = "platoon_env.core.sim", "platoon_env.core.sim_scalar"
 _IS = "platoon_env.core.initial_states"  # the samplers, moved out of sim at its first run there
 _VE = "platoon_env.envs.vector.xǁPlatoonVectorEnvǁ"
@@ -523,6 +531,40 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         _on(f"{_VE}step", "- self._clipped = _cleared(clipped, t.reset_rows) if "
             "t.reset_rows.size else clipped / + self._clipped = _cleared(clipped, "
             "t.reset_rows) if (t.reset_rows.size) or True else clipped"),),
+    # -- reasons first needed by the aggregating and reporting modules (analysis.rollout
+    # at 4e035fb, analysis.evaluation at 6e65937), their mutants by name
+    "a slice to the full length where the episode ran to T (k == K: x[:K + 1], u[:K] and "
+    "clipped[:K] are the whole arrays)": _names(_ROL, "rollout", 53),
+    "np.arange(k + 1) of int64 instead of float64, times the float dt: every integer "
+    "below 2^53 is exact in float64, so the products are the same":
+        _names(_ROL, "rollout", 95, 97),
+    "{\"initial_state\": None} for no options: the ParallelEnv's reset reads them alike (its "
+    "documented contract)": _names(_ROL, "rollout", 4),
+    "rollout_batch steps every platoon through rows = np.arange(S) instead of None (the "
+    "fused step_observe path): the same bits (checked: the flags tests' four configs, "
+    "paper_random, paper_random_realistic, leader_braking_plf and a shaped reward, every "
+    "array of the BatchRollout equal)": _names(_ROL, "rollout_batch", 69),
+    "the end-step test `k + 1 < K` always true (k - 1 < K, k + 1 <= K in the loop over "
+    "k < K): it differs only at k = K - 1, where it writes K, the value steps holds "
+    "already": _names(_ROL, "rollout_batch", 86, 88),
+    "str.split(':') or split(':', 2) for split(':', 1): a third part fails the unpacking "
+    "where split(':', 1) fails int() of 'B:C', the same ValueError, caught into the same "
+    "message": _names(_EV, "parse_seeds", 7, 8),
+    "_fmt's switch to 3 significant digits moved at its bounds (> 1e4, >= 10001, "
+    "<= 1e-3): .4g and .3g write every value in [1e4, 10001) as '1e+04' and 1e-3 as "
+    "'0.001'": _names(_EV, "_fmt", 6, 7, 9),
+    "None handed to csv.DictWriter instead of \"\": the csv module writes None as the "
+    "empty string": _names(_EV, "format_csv", 10),
+    "keep_rollouts is read nowhere: every episode is kept for NashConv's reuse, and only "
+    "a rollouts dict receives them": _names(_EV, "evaluate", 3),
+    "print's flush=None, False or omitted for True: the same text; only when a buffered "
+    "stream passes it on changes": _names(_EV, "evaluate", 48, 50, 52),
+    "_evaluate_one's seed initialised to \"\" for None, or its construction test dropped: "
+    "at construction the seed still holds its initial None, and a rollout error comes "
+    "after the loop has set it (case_seeds is never empty)":
+        _names(_EV, "_evaluate_one", 4, 43),
+    "the NaN fallback for empty gains (`or [nan] * N`) is never taken: nash_conv gives one "
+    "gain per follower, N >= 1": _names(_EV, "_evaluate_one", 81),
 }
 
 #: Survivors of new or changed code at 2560051 judged under an earlier reason (E number),
@@ -667,7 +709,13 @@ _LATER: dict[int, tuple[str, ...]] = {
             "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
             ".pu[0]], [co.vu[0]], [co.au[0]]], dtype=None),"),),
 }
-for _k, _keys in _LATER.items():
+#: Survivors of analysis.rollout and analysis.evaluation (first runs at 4e035fb and
+#: 6e65937) judged under an earlier reason (E number), by name.
+_REPORTED: dict[int, tuple[str, ...]] = {
+    24: _names(_ROL, "rollout_batch", 34, 37, 124, 126),
+    35: (*_names(_EV, "nash_conv_summary", 21, 23), *_names(_EV, "_aggregate", 4, 6, 14, 16)),
+}
+for _k, _keys in (*_LATER.items(), *_REPORTED.items()):
     _reason = list(EQUIVALENT)[_k - 1]
     EQUIVALENT[_reason] = (*EQUIVALENT[_reason], *_keys)
 
@@ -1140,6 +1188,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--killed-by", type=Path, nargs="+", default=[], metavar="JSON",
                    help="--json files of an earlier run: name the test that kills each of "
                         "their non-killed mutants that this run kills (one pytest run each)")
+    p.add_argument("--no-killing-test", action="store_true",
+                   help="with --killed-by: skip naming the test that kills each mutant (one "
+                        "pytest run each); the verdicts are the same")
     p.add_argument("--only-not-killed", action="store_true",
                    help="with --killed-by: run only the mutants those files did not kill (on a "
                         "fresh copy; the module must be unchanged since) and keep their other "
@@ -1254,7 +1305,8 @@ def main(argv: list[str] | None = None) -> int:
                 if verdicts.get(n) == "killed" and n not in killed_by:
                     module = next(m for m in sessions if _module_of(n) ==
                                   m.removesuffix(".py").replace("/", "."))
-                    killed_by[n] = _killed_by(sessions[module], module, n)
+                    killed_by[n] = ("" if a.no_killing_test
+                                    else _killed_by(sessions[module], module, n))
                     others[n] = diff
         sources = {m: (d / "SOURCE").read_text() for m, d in sessions.items()}
         earlier_sources = {m: c for run in earlier for m, c in run["sources"].items()

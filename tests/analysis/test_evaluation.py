@@ -430,7 +430,7 @@ def _synthetic(y1: float, yN: float) -> Any:
     x[:, 1, 0] = -d[0] - y1
     x[:, 2, 0] = x[:, 1, 0] - d[1] - yN
     z = np.zeros(2)
-    return Rollout(cfg, "p", None, np.arange(3) * 0.5, x, np.zeros((2, 3)), z,
+    return Rollout(cfg, "p", None, np.array([0.0, 0.5, 1.0]), x, np.zeros((2, 3)), z,
                    {"effort": z, "terminal": z, "collision_cost": z, "penalty": z},
                    np.full(2, 5.0), np.zeros(2, dtype=bool), np.zeros((2, 2), dtype=bool))
 

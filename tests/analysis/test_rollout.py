@@ -76,6 +76,11 @@ def test_batch_flags_are_the_per_episode_flags(name: str, terminate: bool) -> No
 
 
 # ------------------------------------------------ written against the mutation survivors
+def _pd() -> Any:
+    """A PD policy, typed for rollout (PD's act takes the dict itself)."""
+    return PD()
+
+
 def test_function_policy_policy_of_and_policy_name() -> None:
     """FunctionPolicy wraps a callable (and refuses anything else, naming its type);
     policy_of passes a policy through, calls a factory with the config and refuses a
@@ -83,9 +88,14 @@ def test_function_policy_policy_of_and_policy_name() -> None:
     from platoon_env.analysis.rollout import FunctionPolicy, policy_name, policy_of
 
     seen: list[Any] = []
-    fp = FunctionPolicy(lambda obs: seen.append(obs) or {"x": 1}, "still")
-    assert fp.name == "still" and FunctionPolicy(len).name == "function"
-    obs = {"follower_0": np.zeros(3)}
+
+    def act(obs: Any) -> Any:
+        seen.append(obs)
+        return {"x": 1}
+
+    fp = FunctionPolicy(act, "still")
+    assert fp.name == "still" and FunctionPolicy(act).name == "function"
+    obs: Any = {"follower_0": np.zeros(3)}
     assert fp.act(obs) == {"x": 1} and seen == [obs]
     assert fp.reset(None) is None  # type: ignore[func-returns-value,arg-type]
     with pytest.raises(TypeError, match="act must be callable, got int"):
@@ -94,7 +104,12 @@ def test_function_policy_policy_of_and_policy_name() -> None:
     cfg = make_config("paper_example")
     assert policy_of(fp, cfg) is fp
     made: list[Any] = []
-    assert policy_of(lambda c: made.append(c) or fp, cfg) is fp and made == [cfg]
+
+    def factory(c: Any) -> Any:
+        made.append(c)
+        return fp
+
+    assert policy_of(factory, cfg) is fp and made == [cfg]
 
     class ActOnly:
         def act(self, obs: Any) -> Any:
@@ -107,7 +122,7 @@ def test_function_policy_policy_of_and_policy_name() -> None:
         policy_of("zero", cfg, what="spec")
 
     assert policy_name(fp) == "still" and policy_name(object(), "dflt") == "dflt"
-    assert policy_name(FunctionPolicy(len, ""), "dflt") == "dflt"
+    assert policy_name(FunctionPolicy(act, ""), "dflt") == "dflt"
 
 
 def test_rollout_records_its_episode() -> None:
@@ -119,12 +134,12 @@ def test_rollout_records_its_episode() -> None:
     cfg = _config("leader_braking", False)
     x0 = np.array(cfg.initial_state, dtype=float)
     x0[1:, 0] -= np.arange(1, cfg.n_followers + 1)  # each follower 1 m further back per rank
-    r = rollout(cfg, PD(), initial_state=x0)
+    r = rollout(cfg, _pd(), initial_state=x0)
     np.testing.assert_array_equal(r.x[0], x0)
     assert r.seed is None and r.policy == "pd"
 
     t_before = time.perf_counter()
-    r = rollout(cfg, PD(), seed=7, name="label")
+    r = rollout(cfg, _pd(), seed=7, name="label")
     elapsed = time.perf_counter() - t_before
     assert r.seed == 7 and r.policy == "label"
     assert 0.0 < r.wall_time <= elapsed
@@ -136,7 +151,7 @@ def test_rollout_records_its_episode() -> None:
     env = PlatoonParallelEnv(cfg)  # the same episode, by hand
     obs, _ = env.reset(seed=7)
     while env.agents:
-        obs, *_ = env.step(PD().act(obs))
+        obs, *_ = env.step(_pd().act(obs))
     assert sorted(r.components) == ["collision_cost", "effort", "penalty", "terminal"]
     for key, c in r.components.items():
         assert c.shape == (cfg.n_followers,) and c.dtype == np.float64, key
@@ -159,7 +174,7 @@ def test_batch_arrays_are_the_per_episode_arrays(terminate: bool) -> None:
     assert batch.steps.dtype == np.int64 and batch.seeds.dtype == np.int64
     assert sorted(batch.components) == ["collision_cost", "effort", "penalty", "terminal"]
     for b, s in enumerate(SEEDS):
-        r = rollout(cfg, PD(), seed=s)
+        r = rollout(cfg, _pd(), seed=s)
         k = r.u.shape[0]
         np.testing.assert_array_equal(batch.x[b, 0], r.x[0])  # the same start, bit for bit
         np.testing.assert_allclose(batch.x[b, :k + 1], r.x, rtol=1e-5, atol=1e-5)
@@ -203,4 +218,4 @@ def test_batch_steps_of_an_episode_ending_on_the_last_but_one_step() -> None:
     batch = rollout_batch(cfg, _inputs, SEEDS)
     assert K - 1 in batch.steps.tolist() and cfg.n_steps == K
     for b, s in enumerate(SEEDS):
-        assert batch.steps[b] == rollout(cfg, PD(), seed=s).u.shape[0], s
+        assert batch.steps[b] == rollout(cfg, _pd(), seed=s).u.shape[0], s
