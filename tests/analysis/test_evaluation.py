@@ -622,3 +622,17 @@ def test_formats_of_the_table(tmp_path) -> None:  # type: ignore[no-untyped-def]
     assert back.episodes == [{"policy": "p", "seed": 1, "J": [1.0]}]
     assert back.meta == data["meta"] and back.rows[1]["extra"] == 7
     assert math.isnan(back.rows[0]["note"])
+
+
+def test_nash_conv_summary_is_nash_conv_over_the_seeds() -> None:
+    from platoon_env.analysis.evaluation import nash_conv_summary
+    from platoon_env.analysis.nashconv import nash_conv
+
+    cfg = make_config("paper_random", dt=0.5)
+    policy = make_baseline("linear", cfg)
+    got = nash_conv_summary(cfg, policy, [0, 3])
+    ref = nash_conv(cfg, policy, seeds=[0, 3])
+    assert got["per_seed"] == ref.nash_conv.tolist() and len(set(got["per_seed"])) == 2
+    assert got["nash_conv"] == float(ref.mean) and got["gains"] == ref.gains.mean(axis=0).tolist()
+    assert got["relative"] == float(np.mean(ref.relative))
+    assert (got["numerical"], got["method"]) == (False, str(ref.method)) and got["seconds"] > 0
