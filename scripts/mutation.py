@@ -713,7 +713,8 @@ _LATER: dict[int, tuple[str, ...]] = {
 #: 6e65937) judged under an earlier reason (E number), by name.
 _REPORTED: dict[int, tuple[str, ...]] = {
     24: _names(_ROL, "rollout_batch", 34, 37, 124, 126),
-    35: (*_names(_EV, "nash_conv_summary", 21, 23), *_names(_EV, "_aggregate", 4, 6, 14, 16)),
+    35: (*_names(_EV, "nash_conv_summary", 21, 23, 26, 28),
+         *_names(_EV, "_aggregate", 4, 6, 14, 16)),
 }
 for _k, _keys in (*_LATER.items(), *_REPORTED.items()):
     _reason = list(EQUIVALENT)[_k - 1]
