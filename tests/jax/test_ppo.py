@@ -148,10 +148,14 @@ def test_plain_variant_trains(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the default run does not reach 2 % yet "
-                   "(docs/jax.md, Training)")
 def test_default_run_reaches_two_percent_in_numpy(tmp_path: Path) -> None:
-    from platoon_env.jax.runs import run_training
+    # the default budget and key (seed 0): the exported best actor, run by the numpy
+    # agent loader in the numpy env on the held-out seeds 10000..10099
+    from platoon_env.jax.runs import TEST_SEEDS, run_training
 
-    rec = run_training(ppo.PPOConfig(), tmp_path, progress=False)
-    assert rec["numpy_evaluation"]["gap"] <= 0.02
+    pc = ppo.PPOConfig()
+    assert pc.seed == 0
+    rec = run_training(pc, tmp_path, progress=False)
+    ev = rec["numpy_evaluation"]
+    assert ev["seeds"] == f"{TEST_SEEDS[0]}:{TEST_SEEDS[-1] + 1}"
+    assert ev["gap"] <= 0.02
