@@ -42,13 +42,20 @@ Cost = TypeVar("Cost", float, F64)
 _NUMPY_TYPES = (np.ndarray, np.generic, float, int, list, tuple)
 
 
+#: numpy's Array-API namespace: numpy itself from numpy 2, whose main namespace is the
+#: standard's; before (the declared floor is numpy 1.23), array_api_compat's wrapper of it,
+#: which adds the standard's names (``concat``, ``astype``, ...) around the same functions.
+NUMPY_NAMESPACE: Any = np if hasattr(np, "concat") else array_namespace(np.zeros(0))
+
+
 def namespace(*arrays: Any) -> Any:
-    """The Array-API namespace of ``arrays``: numpy itself when none is another library's
-    array (numpy 2's main namespace is the standard's, and this skips
-    ``array_api_compat.array_namespace``'s dispatch, a few microseconds, on the sim's hot
-    path), else ``array_namespace`` of those arrays (``jax.numpy`` for JAX arrays)."""
+    """The Array-API namespace of ``arrays``: :data:`NUMPY_NAMESPACE` when none is another
+    library's array (this skips ``array_api_compat.array_namespace``'s dispatch, a few
+    microseconds, on the sim's hot path), else ``array_namespace`` of those arrays
+    (``jax.numpy`` for JAX arrays). Callers test ``xp is NUMPY_NAMESPACE`` for numpy's
+    in-place fast paths."""
     others = [a for a in arrays if a is not None and not isinstance(a, _NUMPY_TYPES)]
-    return array_namespace(*others) if others else np
+    return array_namespace(*others) if others else NUMPY_NAMESPACE
 
 
 def errors(x: F64, spacing: ArrayLike) -> F64:
@@ -59,7 +66,7 @@ def errors(x: F64, spacing: ArrayLike) -> F64:
     follow it); immutable arrays get the same values by a concatenation."""
     xp = namespace(x, spacing)
     y = x[..., :-1, :] - x[..., 1:, :]
-    if xp is np:
+    if xp is NUMPY_NAMESPACE:
         y[..., 0] -= np.asarray(spacing, dtype=float)
         return y
     d = xp.asarray(spacing, dtype=y.dtype)
@@ -89,7 +96,7 @@ def collision_term(
     """c_i(y) = 1 / (mu_i |y_i + d_hat_i - r_hat_i|^2 + epsilon) of eq. (cost-col), (..., N),
     at the errors y (..., N, 3): :func:`collision_value` at :func:`collision_offset`."""
     xp = namespace(y, spacing, safe, mu)
-    if xp is np:
+    if xp is NUMPY_NAMESPACE:
         shift = np.asarray(spacing, dtype=float) - np.asarray(safe, dtype=float)
     else:
         shift = xp.asarray(spacing, dtype=y.dtype) - xp.asarray(safe, dtype=y.dtype)
@@ -169,7 +176,8 @@ def collision_offset(y: F64, shift: ArrayLike) -> F64:
         shift: d - r [m], broadcasting against ``y[..., 0]``.
     """
     xp = namespace(y, shift)
-    if xp is np:  # in place on a fresh copy, which keeps y's layout (see :func:`errors`)
+    # numpy: in place on a fresh copy, which keeps y's layout (see :func:`errors`)
+    if xp is NUMPY_NAMESPACE:
         z = np.array(y, dtype=float)
         z[..., 0] += shift
         return z
@@ -184,7 +192,7 @@ def collision_value(z: F64, mu: ArrayLike, epsilon: float) -> F64:
     |z|^2 is summed over the last axis in index order (numpy's reduction of three
     entries), the order :func:`collision_derivatives` does not keep."""
     xp = namespace(z, mu)
-    m = mu if xp is np else xp.asarray(mu)
+    m = mu if xp is NUMPY_NAMESPACE else xp.asarray(mu)
     return xp.asarray(1.0 / (m * xp.sum(z * z, axis=-1) + epsilon))
 
 

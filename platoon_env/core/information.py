@@ -62,7 +62,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from platoon_env.core.config import PlatoonConfig
-from platoon_env.core.game import namespace
+from platoon_env.core.game import NUMPY_NAMESPACE, namespace
 from platoon_env.core.model import Model
 
 __all__ = [
@@ -329,7 +329,7 @@ def _params(model: Model | InfoParams) -> InfoParams:
 def _int_dtype(xp: Any) -> Any:
     """The counters' integer type: int64 on numpy (as the env's step counters), else the
     namespace's default integer (JAX's int32 unless x64 is enabled)."""
-    if xp is np:
+    if xp is NUMPY_NAMESPACE:
         return np.int64
     return xp.__array_namespace_info__().default_dtypes()["integral"]
 
