@@ -112,9 +112,10 @@ def test_table_rows_and_re_solve_periods(monkeypatch: pytest.MonkeyPatch) -> Non
 
 
 def test_discrepancies_rows_are_the_hand_measured_ones() -> None:
-    """Each row against the same measurement by hand (rollout's states): the controller,
-    dt, u_max (50, and 1e4 for the time-varying one), the largest published-trajectory
-    deviation and when, and those of the published errors and the corrected ones."""
+    """Each row against the same measurement by hand (rollout's states, float64 actions):
+    the controller, dt, u_max (50, and 1e4 for the time-varying one), the largest
+    published-trajectory deviation and when, and those of the published errors and the
+    corrected ones (at dt = 0.01 the float32 rounding of the actions would show there)."""
     from platoon_env.analysis.rollout import rollout
     from platoon_env.baselines import (
         PaperEstimatedNash,
@@ -123,21 +124,23 @@ def test_discrepancies_rows_are_the_hand_measured_ones() -> None:
     )
     from platoon_env.core import game
 
-    text = br.discrepancies(dts=(0.1,))
-    lines = text.splitlines()
+    dts = (0.1, 0.01)
+    lines = br.discrepancies(dts=dts).splitlines()
     assert lines[1] == "|---" * 7 + "|"
     rows = lines[2:]
-    cases: list[tuple[Any, float]] = [(PaperNash, 50.0), (PaperEstimatedNash, 50.0),
-             (PaperEstimatedNashTimeVarying, 50.0), (PaperEstimatedNashTimeVarying, 1e4)]
-    assert len(rows) == len(cases)
-    for row, (cls, umax) in zip(rows, cases, strict=True):
-        cfg = paper_example(dt=0.1, u_max=umax)
+    cases: list[tuple[Any, float, float]] = [
+        (cls, dt, umax) for cls in (PaperNash, PaperEstimatedNash, PaperEstimatedNashTimeVarying)
+        for dt in dts
+        for umax in ((50.0, 1e4) if cls is PaperEstimatedNashTimeVarying else (50.0,))]
+    assert len(rows) == len(cases) == 8
+    for row, (cls, dt, umax) in zip(rows, cases, strict=True):
+        cfg = paper_example(dt=dt, u_max=umax)
         pol = cls(cfg, precise=True)
         x = rollout(cfg, pol).x
         y = game.errors(x, cfg.spacing)
         dp = np.abs(pol.published_trajectory() - x).max(axis=(1, 2))
-        want = (f"| `{cls.__name__}` | 0.1 | {umax:g} | {dp.max():.4g} "
-                f"({dp.argmax() * 0.1:.2f}) | "
+        want = (f"| `{cls.__name__}` | {dt} | {umax:g} | {dp.max():.4g} "
+                f"({dp.argmax() * dt:.2f}) | "
                 f"{np.abs(pol.published_error_trajectory() - y).max():.4g} | "
                 f"{np.abs(pol.predicted_trajectory() - x).max():.3e} | "
                 f"{np.abs(pol.corrected_error_trajectory() - y).max():.3e} |")
