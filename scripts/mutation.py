@@ -190,6 +190,7 @@ _TV, _TP = "baselines.paper.xǁPaperEstimatedNashTimeVaryingǁ", "baselines.pape
 _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
 _ROL, _EV = "platoon_env.analysis.rollout", "platoon_env.analysis.evaluation"
+_BT = "platoon_env.reports.baselines_table"
 _SIM, _ONE = "platoon_env.core.sim", "platoon_env.core.sim_scalar"
 _IS = "platoon_env.core.initial_states"  # the samplers, moved out of sim at its first run there
 _VE = "platoon_env.envs.vector.xǁPlatoonVectorEnvǁ"
@@ -565,6 +566,17 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         _names(_EV, "_evaluate_one", 4, 43),
     "the NaN fallback for empty gains (`or [nan] * N`) is never taken: nash_conv gives one "
     "gain per follower, N >= 1": _names(_EV, "_evaluate_one", 81),
+    # reports.baselines_table, first run at a0c648a
+    "the reset seed (None or 1 for 0) of paper_example, which draws nothing: a fixed "
+    "initial state and perfect information (checked: the discrepancies' states bit for "
+    "bit, each paper controller at dt 0.1 and 0.02, u_max 50 and 1e4)":
+        _names(_BT, "discrepancies", 25, 26),
+    "act(None) for act(obs) of the paper's open-loop controllers, bound to the env at "
+    "reset: they read the step from the env and, without re-solves or feedback, never the "
+    "observations (checked as for the seed: the same states bit for bit)":
+        _names(_BT, "discrepancies", 32),
+    "argparse's default of an option is None already":
+        _names(_BT, "add_baselines_report_arguments", 32),
 }
 
 #: Survivors of new or changed code at 2560051 judged under an earlier reason (E number),
@@ -709,12 +721,14 @@ _LATER: dict[int, tuple[str, ...]] = {
             "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
             ".pu[0]], [co.vu[0]], [co.au[0]]], dtype=None),"),),
 }
-#: Survivors of analysis.rollout and analysis.evaluation (first runs at 4e035fb and
-#: 6e65937) judged under an earlier reason (E number), by name.
+#: Survivors of analysis.rollout, analysis.evaluation and reports.baselines_table (first
+#: runs at 4e035fb, 6e65937 and a0c648a) judged under an earlier reason (E number), by name.
 _REPORTED: dict[int, tuple[str, ...]] = {
     24: _names(_ROL, "rollout_batch", 34, 37, 124, 126),
     35: (*_names(_EV, "nash_conv_summary", 21, 23, 26, 28),
          *_names(_EV, "_aggregate", 4, 6, 14, 16)),
+    22: _names(_BT, "evaluate_baseline", 28),
+    56: _names(_BT, "evaluate_baseline", 47, 51),
 }
 for _k, _keys in (*_LATER.items(), *_REPORTED.items()):
     _reason = list(EQUIVALENT)[_k - 1]
