@@ -411,8 +411,8 @@ def nash_tables(config: PlatoonConfig, seeds: Sequence[int]) -> tuple[np.ndarray
 def _key(seed: int) -> Array:
     # "rbg": XLA's RngBitGenerator draws the bits (it compiles in a fraction of
     # threefry's time on CPU, and the program draws in many places) while split stays
-    # threefry: "unsafe_rbg"'s cheap split does not promise independent streams, and
-    # exploration noise correlated across the scan's steps biases the policy gradient.
+    # threefry: JAX documents "unsafe_rbg"'s cheap split as not promising independent
+    # streams, and the program splits once per env step for the exploration noise.
     return jax.random.key(seed, impl="rbg")
 
 
