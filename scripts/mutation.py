@@ -16,6 +16,9 @@ tests that execute the mutated function, stopping at the first failure. Needs
     # after adding tests: rerun what a first run left, name the tests that now kill it
     python scripts/mutation.py --modules baselines/nash.py --killed-by first.json \\
         --only-not-killed --json rerun.json
+    # ... the same without naming each killing test (one pytest run per mutant)
+    python scripts/mutation.py --modules platoon_env/analysis/evaluation.py \\
+        --killed-by first.json --only-not-killed --no-killing-test --json rerun.json
     python scripts/mutation.py --survivors-md SURVIVORS.md rerun*.json
     # ... where a module's run is at a later commit than EQUIVALENT's names of it:
     python scripts/mutation.py --survivors-md MD rerun*.json --carry FIRST_RUN.json
