@@ -91,7 +91,14 @@ CORE: dict[str, list[str]] = {
                                         "tests/analysis/test_evaluation.py"],
     "platoon_env/analysis/evaluation.py": ["tests/analysis/test_evaluation.py",
                                            "tests/analysis/test_nashconv_reuse.py"],
-    "platoon_env/reports/robustness.py": ["tests/reports/test_robustness.py"],
+    # the fast tests only: the quick study (25-50 s) and a PPO training reach no function
+    # the stubbed tests leave out, and mutmut would run the study for every mutant of main
+    "platoon_env/reports/robustness.py": [
+        "tests/reports/test_robustness.py",
+        "--deselect", "tests/reports/test_robustness.py::"
+        "test_quick_study_writes_tables_and_plots",
+        "--deselect", "tests/reports/test_robustness.py::"
+        "test_train_runs_with_the_information_options"],
     "platoon_env/reports/baselines_table.py": ["tests/reports/test_baselines_table.py"],
 }
 #: Tests left out of every session: three PPO trainings that check reproducibility,
