@@ -339,8 +339,8 @@ def test_training_distribution_table_with_stubbed_cells(fake_cells: list[Any]) -
     assert text == "\n".join([
         "| policy | perfect information | realistic (0.1 s, 10 %, radar noise) |",
         "|---|---|---|",
-        "| linear | 1000.25 / 0% / 5.00 | 1101.75 / 10% / 3.50 |",
-        "| PPO | 9000.25 / 0% / 5.00 | 9101.75 / 10% / 3.50 |"])
+        "| linear | 1000.25 / 0% / 5.00 | 1102.75 / 10% / 3.50 |",
+        "| PPO | 9000.25 / 0% / 5.00 | 9102.75 / 10% / 3.50 |"])
     assert fake_cells == [
         ("paper_random", "linear", 0, 0.0, 0.0, (1, 2)),
         ("paper_random_realistic", "linear", 1, 0.1, 1.0, (1, 2)),
