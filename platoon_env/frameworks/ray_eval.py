@@ -98,8 +98,10 @@ def init_ray(address: str | None = None, num_cpus: int | None = None,
         if address:
             _connect(ray, address, timeout_s, runtime_env=env, log_to_driver=False)
         else:
-            ray.init(num_cpus=num_cpus, runtime_env=env, include_dashboard=False,
-                     log_to_driver=False)
+            # "local": a new Ray of this process, never a cluster this machine happens to
+            # run or once ran (ray.init() would join the address `ray start` recorded)
+            ray.init(address="local", num_cpus=num_cpus, runtime_env=env,
+                     include_dashboard=False, log_to_driver=False)
     return ray
 
 

@@ -28,3 +28,27 @@ def local_ray() -> Iterator[Any]:
 
         init_ray(num_cpus=2)
     yield ray
+
+
+def stop_namespace_processes(ns: str) -> None:
+    """Kill every process in the network namespace ``ns`` (a Ray cluster a test started
+    there), then delete the namespace. ``ray stop`` is not used: it stops every Ray
+    process of the machine, the local Ray of this test session included."""
+    import signal
+    import subprocess
+
+    pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True,
+                          text=True).stdout.split()
+    for pid in pids:
+        try:
+            os.kill(int(pid), signal.SIGKILL)
+        except (ProcessLookupError, ValueError):
+            pass
+    subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+    # what `ray stop` also does: forget the killed cluster's address, or the next
+    # ray.init() of this machine would try to join it
+    try:
+        from ray._common.utils import reset_ray_address
+    except ImportError:
+        return
+    reset_ray_address()

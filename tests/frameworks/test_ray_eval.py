@@ -26,6 +26,7 @@ from platoon_env.cli.evaluate import evaluate_main  # noqa: E402
 from platoon_env.cli.main import main as cli_main  # noqa: E402
 from platoon_env.frameworks.ray_eval import RayTimeoutError, evaluate_ray  # noqa: E402
 from platoon_env.zoo import evaluate  # noqa: E402
+from tests.frameworks.conftest import stop_namespace_processes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -165,8 +166,7 @@ def test_cluster_address_timeout_on_loopback(tmp_path: Path) -> None:
         assert (tmp_path / "ok" / "evaluation.json").is_file()
         assert "SIGTERM handler" not in ok.stderr
     finally:
-        run(str(bindir / "ray"), "stop", "--force")
-        subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+        stop_namespace_processes(ns)
 
 
 def test_timeouts_are_checked() -> None:

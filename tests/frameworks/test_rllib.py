@@ -33,6 +33,7 @@ from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv  # noqa:
 
 from platoon_env import PlatoonParallelEnv, paper_example  # noqa: E402
 from platoon_env.frameworks import rllib_ppo as rp  # noqa: E402
+from tests.frameworks.conftest import stop_namespace_processes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 # a short game (K = 10 steps) and small batches: a couple of iterations in seconds
@@ -138,9 +139,7 @@ def test_two_node_cluster_on_loopback(tmp_path: Path) -> None:
                     "for n in ray.nodes()}))")
         assert nodes.stdout.strip().splitlines()[-1] == "['127.0.0.1']", nodes.stdout
     finally:
-        subprocess.run(["ip", "netns", "exec", ns, str(bindir / "ray"), "stop", "--force"],
-                       cwd=ROOT, env=env, capture_output=True, timeout=120)
-        subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+        stop_namespace_processes(ns)
 
 
 def test_one_policy_for_all_agents_on_the_plain_env(local_ray: object) -> None:
