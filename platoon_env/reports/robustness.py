@@ -195,7 +195,7 @@ def _fmt(x: float, digits: int = 2) -> str:
     if math.isnan(x):
         return "nan"
     if math.isinf(x):
-        return "inf"
+        return "inf" if x > 0 else "-inf"
     return f"{x:.{digits}f}" if abs(x) < 1e4 else f"{x:.3g}"
 
 

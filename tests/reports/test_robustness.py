@@ -303,6 +303,7 @@ def test_fmt_edges() -> None:
     assert rb._fmt(1.23456) == "1.23" and rb._fmt(1.23456, 1) == "1.2"
     assert rb._fmt(9999.99) == "9999.99" and rb._fmt(10000.0) == "1e+04"
     assert rb._fmt(-10000.0) == "-1e+04" and rb._fmt(-9999.0) == "-9999.00"
+    assert rb._fmt(float("-inf")) == "-inf"  # the sign of an infinite cell is kept
 
 
 def test_critical_delays_with_stubbed_cells(fake_cells: list[Any]) -> None:
