@@ -7,7 +7,8 @@
 #                       the core tests in .venv/floors, an environment with exactly the
 #                       declared floors (.ci/floors.py), then the RLlib/Ray, distributed
 #                       evaluation and Tianshou tests in .venv-ray (ray pins its own
-#                       gymnasium)
+#                       gymnasium), then the JAX env under JaxMARL's wrappers in
+#                       .venv-jaxmarl (jaxmarl pins its own gymnasium too)
 # torch comes from `pip install torch==$(TORCH_VERSION)` with pip's configured index; set
 # TORCH_INDEX_URL to take it from another, e.g. PyTorch's CPU wheels on Linux:
 #   make test TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
