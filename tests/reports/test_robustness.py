@@ -709,3 +709,121 @@ def test_main_refuses_a_model_without_a_path(tmp_path: Path, fake_cells: list[An
     assert e.value.code == 2
     assert "--model expects LABEL=PATH, got 'runs/m/model.zip'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists() and fake_cells == []
+
+
+# ------------------------------------------------ tests written against mutation survivors
+def test_format_sweep_names_an_unlisted_option_by_itself() -> None:
+    res = rb.SweepResult(cells={"s": {"a": {("foo", 1.0): rb.Cell(1.0, 0.0, 2.0, 0.5, 1)}}},
+                         labels={"a": "A"})
+    assert rb.format_sweep(res, "s", "foo").splitlines()[0] == "| policy | foo 1 |"
+
+
+def test_critical_delays_default_range(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(rb, "run_cell", lambda cfg, spec, seeds: rb.Cell(0.0, 0.0, 1.0,
+                                                                          0.5, 1))
+    (row,) = rb.critical_delays(["linear"])
+    assert len(row["ratios"]) == 11 and row["loses_at_steps"] is None
+
+
+def test_measured_string_gain_setup_and_window(monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    from platoon_env.baselines import classical
+
+    made: list[Any] = []
+    monkeypatch.setattr(classical, "CACC", lambda cfg, **kw: made.append(kw) or "pol")
+    t = np.arange(0.0, 100.1, 0.2)
+    w = 1.0
+    u = np.stack([np.zeros_like(t), np.cos(w * t), 0.5 * np.cos(w * t)], axis=1)
+    u[t == 50.0, 2] = 5.0  # the window's first sample
+    seen: list[Any] = []
+
+    def fake_rollout(cfg: Any, policy: Any) -> Any:
+        seen.append((cfg.dt, policy))
+        return SimpleNamespace(t=np.append(t, 100.2), u=u)
+
+    monkeypatch.setattr(rb, "rollout", fake_rollout)
+    got = rb.measured_string_gain(w, 0.5, 2, dt=0.2)
+    assert made == [{"time_gap": 0.5, "precise": True}] and seen == [(0.2, "pol")]
+    sel = t >= 50.0
+    assert sel.sum() == 251
+    assert got == rb._amplitude(u[sel, 2], t[sel], w) / rb._amplitude(u[sel, 1], t[sel], w)
+    assert got != pytest.approx(0.5, rel=1e-6)
+
+
+def test_cacc_string_table_defaults_and_edges(monkeypatch: pytest.MonkeyPatch) -> None:
+    from platoon_env.baselines.classical import (
+        FREQUENCY_GRID,
+        cacc_gamma_discrete,
+        lag_compensating_gains,
+    )
+
+    asked: list[tuple[float, float, int, float]] = []
+    gain = {"v": 1.0 + 1e-9}
+
+    def fake(w: float, time_gap: float, d: int, dt: float = 0.1) -> float:
+        asked.append((w, time_gap, d, dt))
+        return gain["v"] if not callable(gain["v"]) else gain["v"](d)
+
+    monkeypatch.setattr(rb, "measured_string_gain", fake)
+    rows = rb.cacc_string_table()
+    assert [r["time_gap"] for r in rows] == [0.0, 0.5, 1.0]
+    assert all(r["d_env"] == 12 for r in rows)  # 1 + 1e-9 still counts as stable
+    assert {a[3] for a in asked} == {0.1}
+    g = lag_compensating_gains(0.5)
+    w_all = np.concatenate([FREQUENCY_GRID[FREQUENCY_GRID < np.pi / 0.1], [np.pi / 0.1]])
+    grid = np.geomspace(rb.W_MIN, np.pi / 0.1, 10)
+    for r in rows:
+        assert [p["d"] for p in r["per_delay"]] == list(range(13))
+        for p in r["per_delay"]:
+            mag = np.abs(cacc_gamma_discrete(w_all, 0.5, 0.1, g, p["d"], r["time_gap"]))
+            assert p["theory_sup"] == float(mag.max())
+            ws = {a[0] for a in asked if a[1:3] == (r["time_gap"], p["d"])}
+            assert set(grid.tolist()) <= ws <= set(grid.tolist()) | {p["w_star"]}
+    gain["v"] = 1.0
+    assert rb.cacc_string_table(time_gaps=(0.5,), max_steps=1, n_w=2)[0]["d_env"] == 1
+    # unstable first: a later stable delay does not count
+    gain["v"] = lambda d: 1.5 if d < 2 else 0.5
+    assert rb.cacc_string_table(time_gaps=(0.5,), max_steps=3, n_w=2)[0]["d_env"] == -1
+    asked.clear()
+    gain["v"] = 0.5
+    rb.cacc_string_table(time_gaps=(0.5,), dt=0.2, max_steps=0, n_w=2)
+    assert asked and {a[3] for a in asked} == {0.2}
+
+
+def test_plot_sweeps_marks_the_points(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    figs = _capture_figures(monkeypatch)
+    rb.plot_sweeps(_hand_result(), tmp_path / "l.png", "loss")
+    top, bottom = figs[0].axes[:2]
+    for ln in (*top.get_lines(), *bottom.get_lines()[:2]):
+        assert (ln.get_marker(), ln.get_linestyle()) == ("o", "-")
+
+
+def test_main_help_and_default_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                       fake_cells: list[Any],
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    import time
+
+    with pytest.raises(SystemExit):
+        rb.main(["--help"], prog="rbx")
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.startswith("usage: rbx ")
+    assert " ".join(rb.__doc__.split("\n\n")[0].split()) in text
+    for h in ("folder of the tables and JSON (default out/robustness)",
+              "folder of the PNG plots (default docs/img)", "--model LABEL=PATH",
+              "an RL agent to compare (repeatable), e.g. ppo_info=runs/x/model.zip",
+              "2 seeds, short delay sweep, no CACC frequency sweep (a smoke run)"):
+        assert h in text, h
+    seen = _stub_main(monkeypatch, fake_cells)
+    got: list[Any] = []
+    monkeypatch.setattr(rb, "plot_sweeps", lambda res, path, opt: got.append(res) or path)
+    monkeypatch.setattr(rb, "plot_cacc", lambda rows, dt, path: got.append(rows) or path)
+    clock = iter([1000.0])
+    monkeypatch.setattr(time, "perf_counter", lambda: next(clock, 1003.0))
+    monkeypatch.chdir(tmp_path)
+    assert rb.main([], prog="rb") == 0
+    assert (tmp_path / "out" / "robustness" / "robustness.md").is_file()
+    assert (tmp_path / "docs" / "img").is_dir()
+    assert got[0] == _cacc_rows() and all(isinstance(r, rb.SweepResult) for r in got[1:])
+    assert len(got) == 4 and seen["cacc"] == [{"dt": 0.1}]
+    assert "[rb] 3 s; wrote out/robustness/robustness.md" in capsys.readouterr().out
