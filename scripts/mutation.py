@@ -201,6 +201,7 @@ _NS, _EN = "baselines.nash", "baselines.nash.xǁExactNashǁ"
 _SB = "platoon_env.rl.vec_env.xǁPlatoonSB3VecEnvǁ"
 _ROL, _EV = "platoon_env.analysis.rollout", "platoon_env.analysis.evaluation"
 _BT = "platoon_env.reports.baselines_table"
+_RB = "platoon_env.reports.robustness"
 _SIM, _ONE = "platoon_env.core.sim", "platoon_env.core.sim_scalar"
 _IS = "platoon_env.core.initial_states"  # the samplers, moved out of sim at its first run there
 _VE = "platoon_env.envs.vector.xǁPlatoonVectorEnvǁ"
@@ -587,6 +588,28 @@ EQUIVALENT: dict[str, tuple[str, ...]] = {
         _names(_BT, "discrepancies", 32),
     "argparse's default of an option is None already":
         _names(_BT, "add_baselines_report_arguments", 32),
+    # reports.robustness, first run at 988ceb9
+    "_fmt's sign test of an infinite x: x > 0, x >= 0 and x > 1 agree on +inf and -inf":
+        _names(_RB, "_fmt", 6, 7),
+    "a keyword of sine_leader's PlatoonConfig dropped whose value is PlatoonConfig's "
+    "default (tau 0.5, leader_tau 0.5, spacing 2, safe_distance 1; the values are tested)":
+        _names(_RB, "sine_leader", 39, 40, 41, 42),
+    "lstsq's cutoff 1e-9 or numpy's default (eps x the row count): the sin(w t) column is "
+    "either of full rank or, at w = pi / dt, at rounding level, dropped by both":
+        _names(_RB, "_amplitude", 15, 18),
+    "a grid frequency equal to pi / dt would only repeat the appended Nyquist frequency: "
+    "the same sup, and argmax's first maximum has the same w (the grid holds none)":
+        _names(_RB, "cacc_string_table", 10),
+    "w_star = W_MIN is the measurement grid's first point already (geomspace returns its "
+    "endpoints exactly), and np.unique merges the two":
+        _names(_RB, "cacc_string_table", 71),
+    "subplots' squeeze=None is falsy, as False: the same 2-D array of axes":
+        _names(_RB, "plot_sweeps", 6),
+    "figure styling: the figure's data, labels and file are pinned by tests; the style is "
+    "not a result (plot's format \"-\" dropped: matplotlib's default line is solid)":
+        (*_names(_RB, "plot_sweeps", 52, 56, 57, 58, 61, 67, 70, 72, 74, 75),
+         *_names(_RB, "plot_cacc", 18, 34, 39, 40, 50, 51, 53, 57, 58, 59, 61, 65, 67, 68,
+                 69, 70, 72, 74, 75)),
 }
 
 #: Survivors of new or changed code at 2560051 judged under an earlier reason (E number),
@@ -731,14 +754,16 @@ _LATER: dict[int, tuple[str, ...]] = {
             "- np.array([[co.pu[0]], [co.vu[0]], [co.au[0]]], dtype=float), / + np.array([[co"
             ".pu[0]], [co.vu[0]], [co.au[0]]], dtype=None),"),),
 }
-#: Survivors of analysis.rollout, analysis.evaluation and reports.baselines_table (first
-#: runs at 4e035fb, 6e65937 and a0c648a) judged under an earlier reason (E number), by name.
+#: Survivors of analysis.rollout, analysis.evaluation, reports.baselines_table and
+#: reports.robustness (first runs at 4e035fb, 6e65937, a0c648a and 988ceb9) judged under an
+#: earlier reason (E number), by name.
 _REPORTED: dict[int, tuple[str, ...]] = {
     24: _names(_ROL, "rollout_batch", 34, 37, 124, 126),
     35: (*_names(_EV, "nash_conv_summary", 21, 23, 26, 28),
          *_names(_EV, "_aggregate", 4, 6, 14, 16)),
     22: _names(_BT, "evaluate_baseline", 28),
     56: _names(_BT, "evaluate_baseline", 47, 51),
+    71: _names(_RB, "sweep", 42, 44, 46),
 }
 for _k, _keys in (*_LATER.items(), *_REPORTED.items()):
     _reason = list(EQUIVALENT)[_k - 1]

@@ -731,7 +731,12 @@ def test_measured_string_gain_setup_and_window(monkeypatch: pytest.MonkeyPatch) 
     from platoon_env.baselines import classical
 
     made: list[Any] = []
-    monkeypatch.setattr(classical, "CACC", lambda cfg, **kw: made.append(kw) or "pol")
+
+    def fake_cacc(cfg: Any, **kw: Any) -> str:
+        made.append(kw)
+        return "pol"
+
+    monkeypatch.setattr(classical, "CACC", fake_cacc)
     t = np.arange(0.0, 100.1, 0.2)
     w = 1.0
     u = np.stack([np.zeros_like(t), np.cos(w * t), 0.5 * np.cos(w * t)], axis=1)
@@ -759,7 +764,7 @@ def test_cacc_string_table_defaults_and_edges(monkeypatch: pytest.MonkeyPatch) -
     )
 
     asked: list[tuple[float, float, int, float]] = []
-    gain = {"v": 1.0 + 1e-9}
+    gain: dict[str, Any] = {"v": 1.0 + 1e-9}
 
     def fake(w: float, time_gap: float, d: int, dt: float = 0.1) -> float:
         asked.append((w, time_gap, d, dt))
@@ -816,8 +821,17 @@ def test_main_help_and_default_folders(tmp_path: Path, monkeypatch: pytest.Monke
         assert h in text, h
     seen = _stub_main(monkeypatch, fake_cells)
     got: list[Any] = []
-    monkeypatch.setattr(rb, "plot_sweeps", lambda res, path, opt: got.append(res) or path)
-    monkeypatch.setattr(rb, "plot_cacc", lambda rows, dt, path: got.append(rows) or path)
+
+    def keep_sweep(res: Any, path: Path, opt: str) -> Path:
+        got.append(res)
+        return path
+
+    def keep_cacc(rows: Any, dt: float, path: Path) -> Path:
+        got.append(rows)
+        return path
+
+    monkeypatch.setattr(rb, "plot_sweeps", keep_sweep)
+    monkeypatch.setattr(rb, "plot_cacc", keep_cacc)
     clock = iter([1000.0])
     monkeypatch.setattr(time, "perf_counter", lambda: next(clock, 1003.0))
     monkeypatch.chdir(tmp_path)
