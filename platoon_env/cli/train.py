@@ -34,6 +34,8 @@ from platoon_env.cli.args import (
     non_negative_int,
     out_dir,
     parse_seeds,
+    positive_float,
+    positive_int,
     read_config_file,
     scenario_name,
     scenario_settings,
@@ -55,28 +57,6 @@ __all__ = [
 ]
 
 LAW_CHOICES = ("lq_hold", "lq_v2v", "none")
-
-
-def positive_int(text: str) -> int:
-    """argparse ``type=`` of an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """argparse ``type=`` of a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return value
 
 
 def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
