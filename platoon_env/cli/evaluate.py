@@ -39,7 +39,12 @@ from platoon_env.cli.args import (
 )
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.zoo import evaluate
-from platoon_env.zoo.specs import SHIPPED_POLICY, default_policies, is_model_path
+from platoon_env.zoo.specs import (
+    SHIPPED_AGENTS,
+    default_policies,
+    is_model_path,
+    shipped_path,
+)
 
 __all__ = ["add_evaluate_arguments", "evaluate_main", "evaluation_scenarios", "policy_arg",
            "run_evaluate", "validate_evaluate"]
@@ -49,9 +54,9 @@ _GROUPS = ("all", "baselines")
 
 def policy_arg(text: str) -> str:
     """argparse ``type=`` of a policy spec: a registered baseline name, a group
-    (``all``, ``baselines``), :data:`~platoon_env.zoo.specs.SHIPPED_POLICY`, or the path of
-    a saved model that exists."""
-    if text in _GROUPS or text == SHIPPED_POLICY:
+    (``all``, ``baselines``), a shipped agent (:data:`~platoon_env.zoo.specs.SHIPPED_AGENTS`),
+    or the path of a saved model that exists."""
+    if text in _GROUPS or text in SHIPPED_AGENTS:
         return text
     if is_model_path(text):
         path = Path(text)
@@ -70,7 +75,8 @@ def policy_arg(text: str) -> str:
         raise argparse.ArgumentTypeError(
             f"unknown policy {text!r}: not a baseline "
             "(see platoon_env.baselines.available_baselines()), "
-            f"{SHIPPED_POLICY!r}, {' or '.join(repr(g) for g in _GROUPS)}, or a model path "
+            f"{' or '.join(repr(a) for a in SHIPPED_AGENTS)}, "
+            f"{' or '.join(repr(g) for g in _GROUPS)}, or a model path "
             "(*.zip or *.npz)")
     return text
 
@@ -79,7 +85,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     """The evaluation options on an ``argparse`` (sub)parser."""
     p.add_argument("--policies", nargs="+", default=None, metavar="POLICY", type=policy_arg,
                    help="baseline names, saved models (*.zip, or their numpy export "
-                        "*.npz), 'ppo_shipped', 'all' (every "
+                        "*.npz), 'ppo_shipped', 'generalist', 'all' (every "
                         "baseline incl. closed-loop variants) or 'baselines' (every open-loop "
                         "baseline); default: every baseline and the shipped agent")
     p.add_argument("--scenario", dest="scenarios", nargs="+", action="extend", default=None,
@@ -159,11 +165,10 @@ def validate_evaluate(args: argparse.Namespace) -> list[str]:
             raise UsageError(f"argument --plot-policies: {name!r} is not among the evaluated "
                              f"policies{closest(name, labels)}")
     for spec in policies:
-        if spec == SHIPPED_POLICY or is_model_path(spec):
+        if spec in SHIPPED_AGENTS or is_model_path(spec):
             from platoon_env.rl.numpy_actor import verify_model_file
-            from platoon_env.rl.sb3_policy import shipped_model_path
 
-            verify_model_file(shipped_model_path() if spec == SHIPPED_POLICY else spec)
+            verify_model_file(shipped_path(spec) if spec in SHIPPED_AGENTS else spec)
     return policies
 
 

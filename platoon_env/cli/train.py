@@ -65,8 +65,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="sb3 (default): stable-baselines3 on the numpy env; jax: the "
                         "jitted PPO of platoon_env.jax.ppo (extra jax), whole loop compiled, "
                         "agent written as DIR/agent.npz + DIR/run.json (docs/jax.md)")
-    p.add_argument("--algo", choices=("ppo", "sac", "td3"), default=None,
-                   help="algorithm (default: ppo)")
+    p.add_argument("--algo", choices=("ppo", "sac", "td3", "apg"), default=None,
+                   help="algorithm (default: ppo); apg (with --backend jax): analytic policy "
+                        "gradients through the jitted env, by default the V2V generalist "
+                        "over every scenario family (platoon_env.jax.apg, docs/rl.md)")
     p.add_argument("--scenario", default=None,
                    help="scenario preset, see platoon_env.core.scenarios.make_config "
                         "(default: paper_random; with imperfect information: "
@@ -216,14 +218,18 @@ def validate_train(args: argparse.Namespace) -> tuple[Any, Path, Path | None, in
     """
     from platoon_env.core.files import check_output_dir
 
+    if getattr(args, "algo", None) == "apg" and getattr(args, "backend", "sb3") != "jax":
+        raise UsageError("argument --algo: apg needs --backend jax")
     if getattr(args, "backend", "sb3") == "jax":
-        from platoon_env.jax.runs import config_from_options
+        from platoon_env.jax.runs import apg_config_from_options, config_from_options
 
+        apg = getattr(args, "algo", None) == "apg"
         try:
-            pc = config_from_options(vars(args))
+            pc = (apg_config_from_options if apg else config_from_options)(vars(args))
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        out = Path(args.out) if args.out is not None else Path("runs/jax_ppo")
+        out = Path(args.out) if args.out is not None else Path(
+            "runs/jax_apg" if apg else "runs/jax_ppo")
         problem = check_output_dir(out)
         if problem is not None:
             raise UsageError(f"argument --out: {problem}")
@@ -249,15 +255,16 @@ def run_train(args: argparse.Namespace, prog: str = "platoon-env train") -> int:
     line on stderr; SIGTERM: ``SystemExit(143)``). A run that already holds
     ``--steps`` timesteps says so and exits 0 without training."""
     if getattr(args, "backend", "sb3") == "jax":
-        from platoon_env.jax.runs import run_training
+        from platoon_env.jax.runs import run_apg_training, run_training
 
         try:
             pc, out, _, _ = getattr(args, "validated", None) or validate_train(args)
         except UsageError as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             raise SystemExit(EXIT_USAGE) from None
-        run_training(pc, out, progress=show_progress(args),
-                     command=" ".join(shlex.quote(a) for a in [prog, *sys.argv[1:]]))
+        run = run_apg_training if getattr(args, "algo", None) == "apg" else run_training
+        run(pc, out, progress=show_progress(args),
+            command=" ".join(shlex.quote(a) for a in [prog, *sys.argv[1:]]))
         return 0
     from platoon_env.rl.checkpoints import CheckpointError, TrainingTerminated
     from platoon_env.rl.training import train

@@ -659,17 +659,16 @@ def train(pc: PPOConfig | None = None, progress: Callable[[dict[str, Any]], None
 
 
 # ---------------------------------------------------------------------- export
-def export(out: TrainOutput, path: str | os.PathLike[str], *, best: bool = True,
-           extra: Mapping[str, Any] | None = None) -> Path:
-    """Write the actor (the best of the evaluations, or the final one) as a numpy
-    export ``<stem>.npz`` (:func:`platoon_env.rl.numpy_actor.write_export`), with the
-    bundle JSON a numpy agent needs (agent spec, observation normaliser, config)."""
+def write_actor(path: str | os.PathLike[str], layers: Sequence[Mapping[str, Any]],
+                norm: ObsNorm, meta: Mapping[str, Any], *, exporter: str,
+                info: Mapping[str, Any] | None = None) -> Path:
+    """Write a tanh MLP actor (``layers`` of {"w", "b"}, the last one linear, its output
+    a in [-1, 1]) and its fixed normaliser as a numpy export ``<stem>.npz``
+    (:func:`platoon_env.rl.numpy_actor.write_export`); ``meta`` is the bundle JSON (the
+    agent spec, the config, the trainer's settings), to which the format version, the
+    name and the normaliser are added."""
     from platoon_env.rl.numpy_actor import MLPActor, write_export
 
-    pc = out.config
-    params = out.best_params if best else out.params
-    norm = out.best_norm if best else out.obs_norm
-    layers = params["actor"]
     acts = ["tanh"] * (len(layers) - 1) + ["identity"]
     actor = MLPActor([np.asarray(lay["w"]).T for lay in layers],
                      [np.asarray(lay["b"]) for lay in layers], acts,
@@ -677,23 +676,44 @@ def export(out: TrainOutput, path: str | os.PathLike[str], *, best: bool = True,
     p = Path(path)
     if p.suffix != ".npz":
         p = p.with_name(p.name + ".npz")
-    meta = {
+    bundle = {
         "format_version": 2,
+        "algo": meta.get("algo", "PPO"),
+        "trainer": meta.get("trainer", exporter),
+        "name": p.stem,
+    }
+    obs_norm = {"mean": np.asarray(norm.mean, np.float64).tolist(),
+                "var": np.asarray(norm.var, np.float64).tolist(),
+                "clip": _OBS_CLIP, "epsilon": _OBS_EPS}
+    for k, v in meta.items():  # the normaliser right after the agent spec, as it reads
+        if k not in ("algo", "trainer"):
+            bundle[k] = v
+        if k == "agent":
+            bundle["obs_norm"] = obs_norm
+    bundle.setdefault("obs_norm", obs_norm)
+    return write_export(p, actor, bundle, source_sha256="",
+                        info={"exporter": exporter, "jax": jax.__version__, **dict(info or {})})
+
+
+def export(out: TrainOutput, path: str | os.PathLike[str], *, best: bool = True,
+           extra: Mapping[str, Any] | None = None) -> Path:
+    """Write the actor (the best of the evaluations, or the final one) as a numpy
+    export ``<stem>.npz`` (:func:`write_actor`), with the bundle JSON a numpy agent needs
+    (agent spec, observation normaliser, config)."""
+    pc = out.config
+    params = out.best_params if best else out.params
+    norm = out.best_norm if best else out.obs_norm
+    meta = {
         "algo": "PPO",
         "trainer": "platoon_env.jax.ppo",
-        "name": p.stem,
         "action_bound": pc.bound(),
         "agent": pc.agent_spec().to_dict(),
-        "obs_norm": {"mean": np.asarray(norm.mean, np.float64).tolist(),
-                     "var": np.asarray(norm.var, np.float64).tolist(),
-                     "clip": _OBS_CLIP, "epsilon": _OBS_EPS},
         "config": json.loads(json.dumps(pc.scenario_config().to_dict(), default=_jsonable)),
         "train_config": pc.to_dict(),
         **dict(extra or {}),
     }
-    return write_export(p, actor, meta, source_sha256="",
-                        info={"exporter": "platoon_env.jax.ppo", "jax": jax.__version__,
-                              "weights": "best" if best else "final"})
+    return write_actor(path, params["actor"], norm, meta, exporter="platoon_env.jax.ppo",
+                       info={"weights": "best" if best else "final"})
 
 
 def _jsonable(o: Any) -> Any:

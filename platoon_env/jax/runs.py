@@ -2,6 +2,9 @@
 (:func:`platoon_env.jax.ppo.train`), export the best actor to ``<out>/agent.npz`` (and
 the final one to ``<out>/final.npz``), evaluate the agent in the numpy env on held-out
 seeds against ``nash_discrete``, and write the run record ``<out>/run.json``.
+With ``--algo apg``, the same for APG gradient play (:mod:`platoon_env.jax.apg`; by
+default the generalist, :func:`run_apg_training`): ``<out>/agent.npz`` is the final
+actor (APG keeps no best-of-evaluations copy).
 
 The default budget (:data:`DEFAULT_TIMESTEPS` agent timesteps of the structured
 variant) is the one ``docs/jax.md`` measures against the 2 % target.
@@ -21,10 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from platoon_env.core.config import PlatoonConfig
 from platoon_env.jax.ppo import PPOConfig, TrainOutput, export, nash_reference, train
 
-__all__ = ["DEFAULT_TIMESTEPS", "TEST_SEEDS", "config_from_options", "evaluate_numpy",
-           "run_training"]
+__all__ = ["DEFAULT_TIMESTEPS", "TEST_SEEDS", "apg_config_from_options", "config_from_options",
+           "evaluate_numpy", "run_apg_training", "run_training"]
 
 #: The default budget of ``platoon-env train --backend jax`` (agent timesteps).
 DEFAULT_TIMESTEPS = PPOConfig().total_timesteps
@@ -34,16 +38,16 @@ DEFAULT_TIMESTEPS = PPOConfig().total_timesteps
 TEST_SEEDS = tuple(range(10_000, 10_100))
 
 
-def evaluate_numpy(npz: str | os.PathLike[str], pc: PPOConfig,
+def evaluate_numpy(npz: str | os.PathLike[str], pc: PPOConfig | PlatoonConfig,
                    seeds: Sequence[int] = TEST_SEEDS) -> dict[str, Any]:
     """The exported agent in the numpy env (:func:`platoon_env.rl.numpy_actor.load_agent`,
     one batched rollout, :func:`platoon_env.analysis.rollout.rollout_batch`) and
     ``nash_discrete``'s plans on the same seeds (:func:`platoon_env.jax.ppo.nash_reference`):
-    mean per-vehicle J_i and the gap."""
+    mean per-vehicle J_i and the gap, on the run's scenario (or the config given)."""
     from platoon_env.analysis.rollout import rollout_batch
     from platoon_env.rl.numpy_actor import load_agent
 
-    cfg = pc.scenario_config()
+    cfg = pc if isinstance(pc, PlatoonConfig) else pc.scenario_config()
     agent = load_agent(npz, config=cfg)
     res = rollout_batch(cfg, functools.partial(agent.inputs_batch, config=cfg), list(seeds))
     J = res.pi
@@ -154,3 +158,91 @@ def config_from_options(opts: dict[str, Any]) -> PPOConfig:
         f = int(opts["eval_freq"])
         pc.eval_every = 0 if f == 0 else max(1, round(f / pc.timesteps_per_update))
     return pc
+
+
+#: ``platoon-env train`` options that ``--algo apg`` does not take (``--hp`` sets the
+#: APGConfig fields instead: iterations, batch, pool, learning_rate, hidden, sizes, ...).
+_NOT_APG = {"total_timesteps": "--steps", "n_platoons": "--platoons", "reward": "--reward",
+            "policy_kwargs": "--policy-kw", "lr_schedule": "--lr-schedule",
+            "eval_freq": "--eval-freq", "eval_seeds": "--seeds",
+            "checkpoint_freq": "--checkpoint-freq", "torch_threads": "--threads",
+            "resume": "--resume", "scenario_overrides": "--set", "config": "--config"}
+
+#: Scenarios of the numpy evaluation at the end of an APG run of the generalist.
+APG_TEST_SCENARIOS = ("paper_random", "leader_braking", "heterogeneous_lags")
+
+
+def apg_config_from_options(opts: dict[str, Any]) -> Any:
+    """The :class:`platoon_env.jax.apg.APGConfig` of ``platoon-env train --backend jax
+    --algo apg``'s options: ``--scenario`` (default: the generalist), ``--seed``,
+    ``--action-bound``, ``--residual-scale``, ``--observation`` and ``--hp KEY=VALUE``
+    for any other field.
+
+    Raises:
+        ValueError: an option APG does not take, or a bad value; the message starts with
+            the option's name.
+    """
+    from platoon_env.jax.apg import APGConfig
+
+    for key, flag in _NOT_APG.items():
+        if opts.get(key) not in (None, [], {}, False):
+            raise ValueError(f"argument {flag}: not available with --algo apg")
+    if opts.get("residual") not in (None, "lq_hold"):
+        raise ValueError("argument --residual: --algo apg trains a residual on lq_hold")
+    d: dict[str, Any] = {}
+    for key in ("scenario", "seed", "action_bound", "residual_scale", "observation"):
+        if opts.get(key) is not None:
+            d[key] = opts[key]
+    for key, value in opts.get("hyperparams") or []:
+        d[key] = tuple(tuple(v) if isinstance(v, list) else v for v in value) if (
+            isinstance(value, list)) else value
+    try:
+        return APGConfig(**d)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"argument --hp/--scenario: {exc}") from None
+
+
+def run_apg_training(ac: Any, out: str | os.PathLike[str], *, progress: bool = True,
+                     command: str | None = None, test_seeds: Sequence[int] = TEST_SEEDS
+                     ) -> dict[str, Any]:
+    """Train with APG, export ``<out>/agent.npz``, evaluate it in the numpy env against
+    ``nash_discrete`` (the run's scenario, or :data:`APG_TEST_SCENARIOS` for the
+    generalist) and write ``<out>/run.json``; returns the run record."""
+    import jax
+
+    from platoon_env.core.scenarios import make_config
+    from platoon_env.jax import apg
+
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def show(row: dict[str, Any]) -> None:
+        print(f"iteration {row['iteration']:>5d}  wall {row['wall_s']:7.1f} s  mean log J  "
+              + "  ".join(f"N={n}: {v:+.4f}" for n, v in row["loss"].items()), flush=True)
+
+    if progress:
+        print(f"JAX APG on {ac.scenario}: {ac.iterations} iterations of {ac.batch} games "
+              f"(sizes {[n for n, _ in ac.sizes]}); compile time included in the wall time",
+              flush=True)
+    t0 = time.perf_counter()
+    res = apg.train(ac, progress=show if progress else None)
+    agent = apg.export(res, out_dir / "agent.npz")
+    train_s = time.perf_counter() - t0
+    scenarios = APG_TEST_SCENARIOS if ac.scenario == apg.GENERALIST else (ac.scenario,)
+    evaluation = {s: evaluate_numpy(agent, make_config(s), test_seeds) for s in scenarios}
+    record = {
+        "backend": "jax", "trainer": "platoon_env.jax.apg", "command": command,
+        "config": ac.to_dict(), "agent": str(agent.name), "train_seconds": train_s,
+        "history": res.history, "numpy_evaluation": evaluation,
+        "versions": {"python": platform.python_version(), "jax": jax.__version__,
+                     "numpy": np.__version__},
+        "platform": sys.platform,
+    }
+    (out_dir / "run.json").write_text(json.dumps(record, indent=1, default=str))
+    if progress:
+        print(f"wrote {agent} and {out_dir / 'run.json'}; {train_s:.1f} s", flush=True)
+        for s, ev in evaluation.items():
+            print(f"numpy env, {s}, {len(list(test_seeds))} held-out seeds: J "
+                  f"{ev['J_mean']:.4f}, nash_discrete {ev['J_nash']:.4f}, gap "
+                  f"{100 * ev['gap']:+.2f} %", flush=True)
+    return record

@@ -2,6 +2,8 @@
 the layers below, which take policies (:mod:`platoon_env.zoo.specs`)."""
 
 from platoon_env.zoo.specs import (
+    GENERALIST_POLICY,
+    SHIPPED_AGENTS,
     SHIPPED_POLICY,
     SpecFactory,
     as_factory,
@@ -9,10 +11,13 @@ from platoon_env.zoo.specs import (
     evaluate,
     is_model_path,
     make_policy,
+    shipped_path,
     spec_label,
 )
 
 __all__ = [
+    "GENERALIST_POLICY",
+    "SHIPPED_AGENTS",
     "SHIPPED_POLICY",
     "SpecFactory",
     "as_factory",
@@ -20,5 +25,6 @@ __all__ = [
     "evaluate",
     "is_model_path",
     "make_policy",
+    "shipped_path",
     "spec_label",
 ]

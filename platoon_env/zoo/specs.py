@@ -11,6 +11,8 @@ A *spec* names a joint policy (:class:`platoon_env.analysis.rollout.Policy`) for
   loaded with SB3 (:func:`platoon_env.rl.load_policy`, needs the ``rl`` extra);
 * :data:`SHIPPED_POLICY` (``"ppo_shipped"``), the agent shipped in ``platoon_env/assets``
   (resolved as a model path: numpy when its export is fresh);
+* :data:`GENERALIST_POLICY` (``"generalist"``), the V2V generalist shipped beside it
+  (``platoon_env/assets/generalist.npz``, numpy; trained by :mod:`platoon_env.jax.apg`);
 * a callable ``factory(config) -> policy``, or a policy object (used as is).
 
 The layers below (``platoon_env.analysis``, ``platoon_env.rl``) take policies and
@@ -38,6 +40,8 @@ from platoon_env.analysis.rollout import policy_name
 from platoon_env.core.config import PlatoonConfig
 
 __all__ = [
+    "GENERALIST_POLICY",
+    "SHIPPED_AGENTS",
     "SHIPPED_POLICY",
     "SpecFactory",
     "as_factory",
@@ -50,6 +54,23 @@ __all__ = [
 
 #: Name under which the shipped RL agent is known to :func:`make_policy`.
 SHIPPED_POLICY = "ppo_shipped"
+
+#: Name of the shipped generalist agent (V2V observation, every named scenario family).
+GENERALIST_POLICY = "generalist"
+
+#: The names of the shipped agents (:func:`shipped_path` gives their files).
+SHIPPED_AGENTS = (SHIPPED_POLICY, GENERALIST_POLICY)
+
+
+def shipped_path(name: str) -> Path:
+    """The model file of a shipped agent (:data:`SHIPPED_AGENTS`)."""
+    from platoon_env.rl.sb3_policy import ASSETS, shipped_model_path
+
+    if name == SHIPPED_POLICY:
+        return shipped_model_path()
+    if name == GENERALIST_POLICY:
+        return ASSETS / "generalist.npz"
+    raise ValueError(f"unknown shipped agent {name!r}; known: {', '.join(SHIPPED_AGENTS)}")
 
 
 def is_model_path(spec: str) -> bool:
@@ -73,7 +94,7 @@ def make_policy(spec: Any, config: PlatoonConfig) -> Any:
         TypeError: ``spec`` is none of the above.
     """
     if isinstance(spec, str):
-        if spec == SHIPPED_POLICY or is_model_path(spec):
+        if spec in SHIPPED_AGENTS or is_model_path(spec):
             return _load_model(spec, config)
         from platoon_env.baselines import make_baseline
 
@@ -94,10 +115,9 @@ def _load_model(spec: str, config: PlatoonConfig) -> Any:
         load_agent,
         verify_model_file,
     )
-    from platoon_env.rl.sb3_policy import shipped_model_path
-
-    path = shipped_model_path() if spec == SHIPPED_POLICY else Path(spec)
-    name = spec if spec == SHIPPED_POLICY else None
+    shipped = spec in SHIPPED_AGENTS
+    path = shipped_path(spec) if shipped else Path(spec)
+    name = spec if shipped else None
     verify_model_file(path)
     status = export_status(path)
     if status == "fresh":
