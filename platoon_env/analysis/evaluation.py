@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from platoon_env.analysis.rollout import Policy, Rollout, policy_name, rollout
+from platoon_env.analysis.rollout import Policy, Rollout, is_policy, policy_name, rollout
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.core.scenarios import make_config
 
@@ -144,7 +144,7 @@ def parse_seeds(text: str) -> list[int]:
 
 # ---------------------------------------------------------------------- policies
 def _is_policy(spec: Any) -> bool:
-    return hasattr(spec, "act") and hasattr(spec, "reset")
+    return is_policy(spec)
 
 
 def _check(spec: Any, where: str) -> None:

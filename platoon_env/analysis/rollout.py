@@ -41,6 +41,7 @@ __all__ = [
     "FunctionPolicy",
     "Policy",
     "Rollout",
+    "is_policy",
     "policy_name",
     "rollout",
     "rollout_batch",
@@ -129,12 +130,18 @@ class Rollout:
         return int(self.u.shape[0]) == self.config.n_steps
 
 
+def is_policy(obj: Any) -> bool:
+    """``obj`` is a policy object (``reset`` and ``act``); a policy *class* is not one but a
+    factory ``config -> policy``, though it has both attributes."""
+    return not isinstance(obj, type) and hasattr(obj, "act") and hasattr(obj, "reset")
+
+
 def policy_of(entry: Any, config: PlatoonConfig, what: str = "policy") -> Any:
     """``entry`` itself when it is a policy (``reset``/``act``), ``entry(config)`` when it is
     a factory; anything else (a name, a path) is refused with a ``TypeError`` naming
     ``what``: this layer and those up to ``platoon_env.rl`` take policies, and
     :func:`platoon_env.zoo.as_factory` turns a name into a factory."""
-    if hasattr(entry, "act") and hasattr(entry, "reset"):
+    if is_policy(entry):
         return entry
     if callable(entry) and not isinstance(entry, str):
         return entry(config)

@@ -36,7 +36,7 @@ from typing import Any
 
 from platoon_env.analysis.evaluation import EvaluationTable
 from platoon_env.analysis.evaluation import evaluate as _evaluate
-from platoon_env.analysis.rollout import policy_name
+from platoon_env.analysis.rollout import is_policy, policy_name
 from platoon_env.core.config import PlatoonConfig
 
 __all__ = [
@@ -99,7 +99,7 @@ def make_policy(spec: Any, config: PlatoonConfig) -> Any:
         from platoon_env.baselines import make_baseline
 
         return make_baseline(spec, config)
-    if hasattr(spec, "act") and hasattr(spec, "reset"):
+    if is_policy(spec):
         return spec
     if callable(spec):
         return spec(config)
@@ -187,8 +187,7 @@ class SpecFactory:
 def as_factory(spec: Any) -> Any:
     """A policy or a factory as it is; any other spec (a name, a path) as a
     :class:`SpecFactory`."""
-    if (hasattr(spec, "act") and hasattr(spec, "reset")) or (
-            callable(spec) and not isinstance(spec, str)):
+    if is_policy(spec) or (callable(spec) and not isinstance(spec, str)):
         return spec
     return SpecFactory(spec)
 

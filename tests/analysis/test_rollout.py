@@ -219,3 +219,22 @@ def test_batch_steps_of_an_episode_ending_on_the_last_but_one_step() -> None:
     assert K - 1 in batch.steps.tolist() and cfg.n_steps == K
     for b, s in enumerate(SEEDS):
         assert batch.steps[b] == rollout(cfg, _pd(), seed=s).u.shape[0], s
+
+
+def test_a_policy_class_is_a_factory_not_a_policy() -> None:
+    """A class with ``reset``/``act`` (e.g. ``rl.laws.LQLawPolicy``) passed where a policy
+    or a factory goes is called with the config, in rollout, evaluate and the zoo."""
+    from platoon_env.analysis.evaluation import evaluate
+    from platoon_env.analysis.rollout import is_policy, policy_of
+    from platoon_env.rl.laws import LQLawPolicy
+    from platoon_env.zoo import as_factory, make_policy
+
+    cfg = make_config("paper_random")
+    assert not is_policy(LQLawPolicy) and is_policy(LQLawPolicy(cfg))
+    assert isinstance(policy_of(LQLawPolicy, cfg), LQLawPolicy)
+    assert isinstance(make_policy(LQLawPolicy, cfg), LQLawPolicy)
+    assert as_factory(LQLawPolicy) is LQLawPolicy
+    row = evaluate([("lq_hold", LQLawPolicy)], [cfg], [10_000], nashconv=False).rows[0]
+    assert "error_type" not in row or not row["error_type"]
+    want = rollout(cfg, LQLawPolicy(cfg), 10_000).pi
+    assert row["J_sum"] == pytest.approx(float(want.sum()), rel=1e-12)
