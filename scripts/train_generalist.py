@@ -23,12 +23,13 @@ def main() -> None:
     p.add_argument("out")
     p.add_argument("--iterations", type=int, default=1200)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--residual-space", default="prediction", choices=("input", "prediction"))
     p.add_argument("--sizes", default="4,12,50",
                    help="platoon sizes of the training pools, comma-separated")
     a = p.parse_args()
     from platoon_env.jax import apg
 
-    ac = apg.APGConfig(iterations=a.iterations, seed=a.seed,
+    ac = apg.APGConfig(iterations=a.iterations, seed=a.seed, residual_space=a.residual_space,
                        sizes=tuple((int(n), 1.0) for n in a.sizes.split(",")))
     t0 = time.perf_counter()
 

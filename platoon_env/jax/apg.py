@@ -82,7 +82,7 @@ from platoon_env.jax.imperfect import key_draws
 from platoon_env.jax.params import JaxLawTables, Static, law_tables, stack_params
 from platoon_env.jax.ppo import ObsNorm, _init_mlp, _mlp, write_actor
 from platoon_env.rl.distribution import ConfigDistribution
-from platoon_env.rl.laws import lq_hold_inputs, lq_v2v_plan
+from platoon_env.rl.laws import hold_effect, lq_corrected_inputs, lq_hold_inputs, lq_v2v_plan
 
 __all__ = ["GENERALIST", "APGConfig", "APGOutput", "export", "features", "own_gradient",
            "pool_of", "train"]
@@ -94,7 +94,7 @@ Layers = list[dict[str, Array]]
 GENERALIST = "generalist"
 
 _BASE = sim.OBS_DIM
-_OBSERVATIONS = {"plain": _BASE, "v2v": _BASE + 3}
+_OBSERVATIONS = ("plain", "v2v")
 _LOG_EPS = 1e-3  # J_i in log(J_i + eps): a floor far below any PI of the distribution
 _NORM_EPS = 1e-6
 
@@ -116,7 +116,13 @@ class APGConfig:
         max_grad_norm: global-norm clip of each gradient.
         hidden: the actor MLP's hidden sizes (tanh).
         action_bound, residual_scale: the agent's (:class:`platoon_env.rl.agent_spec.AgentSpec`).
-        observation: ``"v2v"`` (12 floats and P_i) or ``"plain"`` (12 floats).
+        residual_space: ``"input"`` (u = lq_hold + residual_scale a) or ``"prediction"``
+            (the actor corrects ``lq_hold``'s predecessor effect by prediction_scale * a,
+            a in [-1, 1]^3, and the LQ plan turns it into the input;
+            :func:`platoon_env.rl.laws.lq_corrected_inputs`).
+        prediction_scale: the correction's range per component [m, m/s, m/s^2].
+        observation: ``"v2v"`` (12 floats and P_i) or ``"plain"`` (12 floats); a
+            prediction-space agent also reads ``lq_hold``'s effect H u_{i-1} (3 floats).
         eval_every: iterations between progress rows (and at the end).
         seed: the run's numpy and JAX seed.
     """
@@ -131,6 +137,8 @@ class APGConfig:
     hidden: tuple[int, ...] = (64, 64)
     action_bound: float = 8.0
     residual_scale: float = 8.0
+    residual_space: str = "input"
+    prediction_scale: tuple[float, float, float] = (100.0, 10.0, 1.0)
     observation: str = "v2v"
     eval_every: int = 50
     seed: int = 0
@@ -148,6 +156,14 @@ class APGConfig:
             raise ValueError(f"sizes must be (N >= 1, weight > 0) pairs, got {self.sizes!r}")
         object.__setattr__(self, "sizes", sizes)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.residual_space not in ("input", "prediction"):
+            raise ValueError(f"residual_space must be 'input' or 'prediction', got "
+                             f"{self.residual_space!r}")
+        scale = tuple(float(c) for c in self.prediction_scale)
+        if len(scale) != 3 or not all(np.isfinite(c) and c > 0 for c in scale):
+            raise ValueError(f"prediction_scale must be 3 finite values > 0, got "
+                             f"{self.prediction_scale!r}")
+        object.__setattr__(self, "prediction_scale", scale)
         for name in ("iterations", "batch", "pool", "eval_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -160,7 +176,16 @@ class APGConfig:
         from platoon_env.rl.agent_spec import AgentSpec
 
         return AgentSpec(float(self.action_bound), self.observation, "lq_hold",
-                         float(self.residual_scale), "predecessor")
+                         float(self.residual_scale), "predecessor", self.residual_space,
+                         self.prediction_scale)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.agent_spec().obs_dim
+
+    @property
+    def action_dim(self) -> int:
+        return self.agent_spec().action_dim
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -232,20 +257,28 @@ def _draw(pool: _Pool, key: Array, size: int) -> tuple[Any, JaxLawTables, Array]
 
 
 # ---------------------------------------------------------------------- the agent
-def features(observation: str, tables: JaxLawTables, obs: Array) -> Array:
-    """The actor's features (N, D) of one platoon's observations (N, 12): the 12 floats,
-    and for ``"v2v"`` the V2V effect P_i (:mod:`platoon_env.rl.agent_spec`'s order),
-    which enters through ``stop_gradient`` (module docstring)."""
+def features(ac: APGConfig, tables: JaxLawTables, obs: Array) -> Array:
+    """The actor's features (N, D) of one platoon's observations (N, 12) in
+    :class:`platoon_env.rl.agent_spec.AgentIO`'s order: the 12 floats, for ``"v2v"`` the
+    V2V effect P_i, which enters through ``stop_gradient`` (module docstring), and for a
+    prediction-space agent ``lq_hold``'s effect H u_{i-1}."""
     o = obs[..., :_BASE]
-    if observation == "plain":
-        return o
-    return jnp.concatenate([o, jax.lax.stop_gradient(lq_v2v_plan(tables, o)[2])], axis=-1)
+    parts = [o]
+    if ac.observation == "v2v":
+        parts.append(jax.lax.stop_gradient(lq_v2v_plan(tables, o)[2]))
+    if ac.residual_space == "prediction":
+        parts.append(hold_effect(tables, o))
+    return jnp.concatenate(parts, axis=-1) if len(parts) > 1 else o
 
 
 def _inputs(ac: APGConfig, actor: Layers, norm: ObsNorm, tables: JaxLawTables,
             obs: Array) -> Array:
-    a = jnp.clip(_mlp(actor, norm(features(ac.observation, tables, obs)))[..., 0], -1.0, 1.0)
-    u = lq_hold_inputs(tables, obs[..., :_BASE]) + ac.residual_scale * a
+    a = jnp.clip(_mlp(actor, norm(features(ac, tables, obs))), -1.0, 1.0)
+    o = obs[..., :_BASE]
+    if ac.residual_space == "prediction":
+        u = lq_corrected_inputs(tables, o, jnp.asarray(ac.prediction_scale, a.dtype) * a)
+    else:
+        u = lq_hold_inputs(tables, o) + ac.residual_scale * a[..., 0]
     return jnp.clip(u, -ac.action_bound, ac.action_bound)
 
 
@@ -291,14 +324,14 @@ def own_gradient(ac: APGConfig, pool: _Pool, actor: Layers, norm: ObsNorm, param
 def _normaliser(ac: APGConfig, pool: _Pool, actor: Layers, key: Array) -> ObsNorm:
     """Mean and variance of the features under the initial actor (``lq_hold`` up to
     the 0.01-gain last layer) on 256 games of the pool."""
-    dim = _OBSERVATIONS[ac.observation]
+    dim = ac.obs_dim
     unit = ObsNorm(jnp.zeros(dim, jnp.float32), jnp.ones(dim, jnp.float32))
     params, tables, x0 = _draw(pool, key, 256)
     live = jnp.ones(pool.static.n_followers, bool)
     _, obs = jax.jit(jax.vmap(lambda pr, tb, x: _episode(ac, pool, actor, unit, pr, tb, x,
                                                          live),
                               in_axes=(0, _TABLE_AXES, 0)))(params, tables, x0)
-    f = jax.vmap(lambda tb, o: features(ac.observation, tb, o), in_axes=(_TABLE_AXES, 0))(
+    f = jax.vmap(lambda tb, o: features(ac, tb, o), in_axes=(_TABLE_AXES, 0))(
         tables, obs).reshape(-1, dim)
     return ObsNorm(f.mean(axis=0), f.var(axis=0) + _NORM_EPS)
 
@@ -316,8 +349,7 @@ def train(ac: APGConfig | None = None,
     weights = dict(sizes)
     key = jax.random.key(ac.seed)
     key, k_init, k_norm = jax.random.split(key, 3)
-    dim = _OBSERVATIONS[ac.observation]
-    actor: Layers = _init_mlp(k_init, [dim, *ac.hidden, 1], 0.01)
+    actor: Layers = _init_mlp(k_init, [ac.obs_dim, *ac.hidden, ac.action_dim], 0.01)
     first = min(pools)
     norm = _normaliser(ac, pools[first], actor, k_norm)
     opt = optax.chain(optax.clip_by_global_norm(ac.max_grad_norm),

@@ -670,9 +670,10 @@ def write_actor(path: str | os.PathLike[str], layers: Sequence[Mapping[str, Any]
     from platoon_env.rl.numpy_actor import MLPActor, write_export
 
     acts = ["tanh"] * (len(layers) - 1) + ["identity"]
+    out = int(np.shape(layers[-1]["b"])[0])
     actor = MLPActor([np.asarray(lay["w"]).T for lay in layers],
                      [np.asarray(lay["b"]) for lay in layers], acts,
-                     np.full(1, -1.0, np.float32), np.full(1, 1.0, np.float32))
+                     np.full(out, -1.0, np.float32), np.full(out, 1.0, np.float32))
     p = Path(path)
     if p.suffix != ".npz":
         p = p.with_name(p.name + ".npz")

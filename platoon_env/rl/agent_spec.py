@@ -31,6 +31,14 @@ topology (``ValueError`` otherwise).
 * residual (``residual="lq_hold"`` or ``"lq_v2v"``): u = law(obs) + residual_scale * a,
   clipped to +-action_bound: a fixed law of :mod:`platoon_env.rl.laws` plus a learned,
   bounded correction (the actor's mean starts near 0, so training starts at the law).
+* prediction-space residual (``residual="lq_hold"``, ``residual_space="prediction"``):
+  the actor's action is three floats a in [-1, 1]^3, a correction of ``lq_hold``'s
+  estimate H_{i-1} u_{i-1} of the predecessor's effect on y_i(T) by
+  prediction_scale * a, which the LQ plan turns into the input
+  (:func:`platoon_env.rl.laws.lq_corrected_inputs`), clipped to +-action_bound. The
+  actor also reads that estimate (3 floats after the others), so ``obs_dim`` grows by 3.
+  The JAX APG trainer (:mod:`platoon_env.jax.apg`) trains such agents; SB3's recipe does
+  not.
 
 Examples:
     >>> from platoon_env import make_config
@@ -51,9 +59,16 @@ from numpy.typing import NDArray
 from platoon_env.core import information, sim
 from platoon_env.core.config import PlatoonConfig
 from platoon_env.envs.spaces import observation_space
-from platoon_env.rl.laws import LAWS, LQTables, law_inputs, lq_v2v_plan
+from platoon_env.rl.laws import (
+    LAWS,
+    LQTables,
+    hold_effect,
+    law_inputs,
+    lq_corrected_inputs,
+    lq_v2v_plan,
+)
 
-__all__ = ["OBSERVATIONS", "AgentIO", "AgentSpec", "feature_space"]
+__all__ = ["OBSERVATIONS", "RESIDUAL_SPACES", "AgentIO", "AgentSpec", "feature_space"]
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
@@ -61,6 +76,9 @@ F64 = NDArray[np.float64]
 #: Observation kinds and their sizes under the predecessor topology (a topology adds
 #: its 4 fields, :attr:`AgentSpec.obs_dim`).
 OBSERVATIONS = {"plain": sim.OBS_DIM, "v2v": sim.OBS_DIM + 3}
+
+#: Where a residual agent's action acts (:attr:`AgentSpec.residual_space`).
+RESIDUAL_SPACES = ("input", "prediction")
 
 #: Size of the ``"v2v"`` plan's extra features (P_i, 3 floats).
 V2V_DIM = OBSERVATIONS["v2v"] - OBSERVATIONS["plain"]
@@ -82,6 +100,11 @@ class AgentSpec:
             (:data:`platoon_env.core.information.EXTRA_FIELDS`; the training scenario's).
             Left out of :meth:`to_dict` when ``"predecessor"``, so a default agent's
             JSON is what it was before topologies.
+        residual_space: ``"input"`` (u = law + residual_scale a) or ``"prediction"``
+            (module docstring; ``residual="lq_hold"`` only). Left out of :meth:`to_dict`
+            with ``prediction_scale`` when ``"input"``.
+        prediction_scale: the prediction-space correction's range per component
+            [m, m/s, m/s^2].
     """
 
     action_bound: float
@@ -89,6 +112,8 @@ class AgentSpec:
     residual: str | None = None
     residual_scale: float = 0.5
     topology: str = "predecessor"
+    residual_space: str = "input"
+    prediction_scale: tuple[float, float, float] = (100.0, 10.0, 1.0)
 
     def __post_init__(self) -> None:
         if not float(self.action_bound) > 0:
@@ -104,6 +129,17 @@ class AgentSpec:
         if self.topology not in information.EXTRA_FIELDS:
             raise ValueError(f"topology must be one of {list(information.EXTRA_FIELDS)}, "
                              f"got {self.topology!r}")
+        if self.residual_space not in RESIDUAL_SPACES:
+            raise ValueError(f"residual_space must be one of {list(RESIDUAL_SPACES)}, got "
+                             f"{self.residual_space!r}")
+        if self.residual_space == "prediction" and self.residual != "lq_hold":
+            raise ValueError("residual_space 'prediction' corrects lq_hold's prediction: it "
+                             f"needs residual='lq_hold', got {self.residual!r}")
+        scale = tuple(float(c) for c in self.prediction_scale)
+        if len(scale) != 3 or not all(np.isfinite(c) and c > 0 for c in scale):
+            raise ValueError(f"prediction_scale must be 3 finite values > 0, got "
+                             f"{self.prediction_scale!r}")
+        object.__setattr__(self, "prediction_scale", scale)
 
     @property
     def env_fields(self) -> tuple[str, ...]:
@@ -113,8 +149,15 @@ class AgentSpec:
 
     @property
     def obs_dim(self) -> int:
-        """The actor's input size: ``len(env_fields)`` (+ 3 for ``"v2v"``)."""
-        return len(self.env_fields) + (V2V_DIM if self.observation == "v2v" else 0)
+        """The actor's input size: ``len(env_fields)`` (+ 3 for ``"v2v"``, + 3 for a
+        prediction-space residual)."""
+        return (len(self.env_fields) + (V2V_DIM if self.observation == "v2v" else 0)
+                + (3 if self.residual_space == "prediction" else 0))
+
+    @property
+    def action_dim(self) -> int:
+        """The actor's output size: 3 for a prediction-space residual, else 1."""
+        return 3 if self.residual_space == "prediction" else 1
 
     @property
     def needs_platoon(self) -> bool:
@@ -147,6 +190,10 @@ class AgentSpec:
         d = dataclasses.asdict(self)
         if d["topology"] == "predecessor":
             del d["topology"]
+        if d["residual_space"] == "input":
+            del d["residual_space"], d["prediction_scale"]
+        else:
+            d["prediction_scale"] = list(d["prediction_scale"])
         return d
 
     @classmethod
@@ -198,12 +245,17 @@ class AgentIO:
         fields the agent reads (:meth:`AgentSpec.read`), then the ``"v2v"`` plan's P_i
         from the 12 base fields."""
         o = self.spec.read(self._check(obs))
-        if self.spec.observation == "plain":
+        prediction = self.spec.residual_space == "prediction"
+        if self.spec.observation == "plain" and not prediction:
             return np.asarray(o, dtype=np.float32)
         assert self.tables is not None
         o64 = np.asarray(o, dtype=np.float64)
-        P = lq_v2v_plan(self.tables, o64[..., :sim.OBS_DIM])[2]
-        return np.concatenate([o64, P], axis=-1).astype(np.float32)
+        parts = [o64]
+        if self.spec.observation == "v2v":
+            parts.append(lq_v2v_plan(self.tables, o64[..., :sim.OBS_DIM])[2])
+        if prediction:
+            parts.append(hold_effect(self.tables, o64[..., :sim.OBS_DIM]))
+        return np.concatenate(parts, axis=-1).astype(np.float32)
 
     def base(self, obs: NDArray[Any]) -> F64:
         """The residual law's inputs (B, N) [m/s^2] from the 12 base fields of env obs
@@ -216,9 +268,15 @@ class AgentIO:
 
     def inputs(self, obs: NDArray[Any], actions: NDArray[Any]) -> F64:
         """Physical inputs (B, N) [m/s^2] for env obs (B, N, D) and actor actions (B, N)
-        (clipped to [-1, 1])."""
+        ((B, N, 3) for a prediction-space residual; clipped to [-1, 1])."""
         a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
         sp = self.spec
+        if sp.residual_space == "prediction":
+            assert self.tables is not None
+            o = np.asarray(self._check(obs), dtype=np.float64)[..., :sim.OBS_DIM]
+            c = np.asarray(sp.prediction_scale) * a.reshape((*o.shape[:-1], 3))
+            u = lq_corrected_inputs(self.tables, o, c)
+            return np.asarray(np.clip(u, -sp.action_bound, sp.action_bound), dtype=np.float64)
         if sp.residual is None:
             return sp.action_bound * a
         u = self.base(obs) + sp.residual_scale * a.reshape(np.shape(obs)[:-1])

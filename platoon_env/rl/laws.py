@@ -60,8 +60,8 @@ from platoon_env.core.model import model_of
 from platoon_env.core.terminal_ca import lq_value_matrix
 from platoon_env.envs.spaces import agent_name
 
-__all__ = ["LAWS", "LQLawPolicy", "LQTables", "LawTables", "law_inputs", "lq_hold_inputs",
-           "lq_plan", "lq_potential", "lq_v2v_plan"]
+__all__ = ["LAWS", "LQLawPolicy", "LQTables", "LawTables", "hold_effect", "law_inputs",
+           "lq_corrected_inputs", "lq_hold_inputs", "lq_plan", "lq_potential", "lq_v2v_plan"]
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
@@ -173,6 +173,29 @@ def lq_hold_inputs(tables: LawTables, obs: Array) -> Array:
     k = _step_index(xp, tables, o[..., _TIME_TO_GO])  # (..., N): each from its own obs
     v = xp.arange(o.shape[-2])
     return lq_plan(tables, v, k, _hold_prediction(tables, o, v, k))[0]
+
+
+def hold_effect(tables: LawTables, obs: Array) -> Array:
+    """``lq_hold``'s estimate of the predecessor effect, P_i = H_{i-1}(k) u_{i-1}(k-1)
+    (..., N, 3), for observations (..., N, D), each vehicle from its own observation."""
+    xp = namespace(obs, tables.M)
+    o = _as_float64(xp, obs)
+    k = _step_index(xp, tables, o[..., _TIME_TO_GO])
+    return o[..., _U_PREV, None] * tables.H[xp.arange(o.shape[-2]), k]
+
+
+def lq_corrected_inputs(tables: LawTables, obs: Array, correction: Array) -> Array:
+    """The LQ plan from ``lq_hold``'s prediction plus a correction of the predecessor
+    effect: u_i = the :func:`lq_plan` input for yhat_i + H_{i-1}(k) u_{i-1}(k-1) + c_i,
+    inputs (..., N) [m/s^2] for observations (..., N, D) and corrections c (..., N, 3)
+    [m, m/s, m/s^2] (c = 0: ``lq_hold``; c = P_v2v - H u_{i-1}: ``lq_v2v``). The action
+    space of a prediction-space residual agent (:mod:`platoon_env.rl.agent_spec`)."""
+    xp = namespace(obs, tables.M, correction)
+    o = _as_float64(xp, obs)
+    k = _step_index(xp, tables, o[..., _TIME_TO_GO])
+    v = xp.arange(o.shape[-2])
+    yp = _hold_prediction(tables, o, v, k) + _as_float64(xp, correction)
+    return lq_plan(tables, v, k, yp)[0]
 
 
 def lq_v2v_plan(tables: LawTables, obs: Array) -> tuple[Array, Array, Array]:

@@ -164,8 +164,9 @@ class SB3Policy:
         takes ``functools.partial(policy.inputs_batch, config=cfg)``."""
         io = self.io(config)
         o = np.asarray(obs)
-        a = self.actions(io.features(o)).reshape(o.shape[:-1])
-        return np.asarray(io.inputs(o, a), dtype=np.float64)
+        a = self.actions(io.features(o)).reshape((*o.shape[:-1], io.spec.action_dim))
+        return np.asarray(io.inputs(o, a[..., 0] if io.spec.action_dim == 1 else a),
+                          dtype=np.float64)
 
     def inputs(self, obs: NDArray[Any]) -> F64:
         """Physical inputs u (M,) [m/s^2] for raw observations (M, D) of any vehicles

@@ -87,15 +87,16 @@ def test_own_gradient_is_the_diagonal_of_the_per_vehicle_jacobian() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("space", ["input", "prediction"])
 def test_a_short_run_exports_an_agent_the_numpy_env_runs_and_that_beats_its_law(
-        tmp_path: Any) -> None:
+        tmp_path: Any, space: str) -> None:
     from platoon_env.analysis.rollout import rollout_batch
     from platoon_env.rl.laws import LQLawPolicy
     from platoon_env.zoo import make_policy
 
     ac = apg.APGConfig(scenario="paper_random", iterations=60, batch=32, hidden=(32,),
                        learning_rate=3e-3, eval_every=20, residual_scale=1.0,
-                       action_bound=3.0)
+                       action_bound=3.0, residual_space=space, prediction_scale=(5.0, 1.0, 0.2))
     out = apg.train(ac)
     assert [r["iteration"] for r in out.history] == [1, 20, 40, 60]
     path = apg.export(out, tmp_path / "agent.npz")
@@ -104,7 +105,6 @@ def test_a_short_run_exports_an_agent_the_numpy_env_runs_and_that_beats_its_law(
     seeds = list(range(10_000, 10_008))
     agent = rollout_batch(cfg, lambda o: policy.inputs_batch(o, config=cfg), seeds)
     law = rollout_batch(cfg, LQLawPolicy(cfg).inputs_batch, seeds)
-    assert agent.pi.mean() < law.pi.mean()
     # the JAX episode of the same starts gives the same J_i (float32 against float64)
     pool = apg.pool_of([cfg.replace(init_noise=(0.0, 0.0, 0.0))], np.zeros((1, 3)))
     actor = jax.tree.map(jnp.asarray, out.actor)
@@ -120,6 +120,7 @@ def test_a_short_run_exports_an_agent_the_numpy_env_runs_and_that_beats_its_law(
                                                jnp.ones(4, bool))[0],
                  in_axes=(0, apg._TABLE_AXES, 0))(params, tb, x0)
     np.testing.assert_allclose(np.asarray(J), agent.pi, rtol=2e-3)
+    assert agent.pi.mean() < law.pi.mean()
 
 
 def test_the_cli_refuses_what_apg_does_not_take(capsys: Any) -> None:

@@ -139,3 +139,22 @@ def test_vec_agent_under_a_topology(topology: str) -> None:
         term = np.stack([infos[j]["terminal_observation"] for j in range(2 * n)])
         np.testing.assert_allclose(term, io.features(ref).reshape(2 * n, -1),
                                    rtol=1e-5, atol=1e-6)
+
+
+def test_prediction_space_spec() -> None:
+    spec = AgentSpec(8.0, "v2v", "lq_hold", residual_space="prediction",
+                     prediction_scale=(50, 5, 0.5))
+    assert (spec.obs_dim, spec.action_dim) == (18, 3)
+    assert AgentSpec(8.0, "plain", "lq_hold", residual_space="prediction").obs_dim == 15
+    d = spec.to_dict()
+    assert d["residual_space"] == "prediction" and d["prediction_scale"] == [50.0, 5.0, 0.5]
+    assert AgentSpec.from_dict(d) == spec
+    # an input-space agent's JSON is what it was before prediction-space agents
+    assert set(AgentSpec(3.0, "v2v", "lq_hold").to_dict()) == {
+        "action_bound", "observation", "residual", "residual_scale"}
+    for kw, field in [({"residual_space": "outcome"}, "residual_space"),
+                      ({"residual_space": "prediction", "residual": "lq_v2v"}, "lq_hold"),
+                      ({"residual_space": "prediction", "residual": "lq_hold",
+                        "prediction_scale": (1.0, 0.0, 1.0)}, "prediction_scale")]:
+        with pytest.raises(ValueError, match=field):
+            AgentSpec(3.0, **kw)

@@ -153,3 +153,37 @@ def test_the_laws_take_any_leading_axes() -> None:
     phi = LQPotential(cfg)(o.reshape(-1, o.shape[-1]), np.tile(np.arange(n), 6))
     np.testing.assert_array_equal(lq_potential(t, o, np.arange(n)), phi.reshape(6, n))
     assert np.all(phi < 0)
+
+
+@pytest.mark.parametrize("scenario", ["paper_random", "leader_braking", "heterogeneous_lags"])
+def test_the_corrected_plan_spans_the_hold_and_the_v2v_laws(scenario: str) -> None:
+    """lq_corrected_inputs with no correction is lq_hold; corrected by the V2V message's
+    P_i - H u_{i-1} it is lq_v2v; a prediction-space agent's zero action is lq_hold."""
+    from platoon_env.rl.laws import hold_effect, lq_corrected_inputs
+
+    cfg = make_config(scenario)
+    t = LQTables(cfg)
+    env = PlatoonParallelEnv(cfg)
+    obs, _ = env.reset(seed=1)
+    law = LQLawPolicy(cfg, "lq_v2v")
+    rows = []
+    for _ in range(30):  # observations along the equilibrium path
+        rows.append(np.stack([obs[a] for a in env.possible_agents]))
+        obs, *_ = env.step(law.act(obs))
+    o = np.stack(rows).astype(np.float64)
+    np.testing.assert_array_equal(lq_corrected_inputs(t, o, np.zeros((*o.shape[:2], 3))),
+                                  lq_hold_inputs(t, o))
+    H = hold_effect(t, o)
+    k = t.step_index(o)
+    np.testing.assert_allclose(H, o[..., 8, None] * t.H[np.arange(4), k], rtol=0)
+    u_v2v, _, P = lq_v2v_plan(t, o)
+    np.testing.assert_allclose(lq_corrected_inputs(t, o, P - H), u_v2v, rtol=1e-12, atol=1e-12)
+    io = AgentIO(AgentSpec(8.0, "v2v", "lq_hold", residual_space="prediction"), cfg)
+    f = io.features(o.astype(np.float32))
+    assert f.shape == (30, 4, 18)
+    np.testing.assert_allclose(f[..., 15:], H, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(io.inputs(o, np.zeros((30, 4, 3))),
+                               np.clip(lq_hold_inputs(t, o), -8, 8))
+    c = np.clip((P - H) / np.asarray(io.spec.prediction_scale), -1, 1)
+    if np.all(np.abs((P - H) / np.asarray(io.spec.prediction_scale)) <= 1):
+        np.testing.assert_allclose(io.inputs(o, c), np.clip(u_v2v, -8, 8), atol=1e-10)
