@@ -260,8 +260,10 @@ def evaluate(
         policies: policy objects or factories ``config -> policy``; a ``(label,
             policy)`` pair sets the row's label. Names (baselines, model paths) are
             :func:`platoon_env.zoo.evaluate`'s: this layer takes policies, not names.
-        scenarios: preset names (``make_config``) or configs. A scenario without random
-            initial states is evaluated once (seed ``None``) whatever ``seeds`` holds.
+        scenarios: preset names (``make_config``) or configs. A scenario whose episodes
+            do not depend on the seed (not ``config.random_episodes``: no random start,
+            sensor noise or packet loss) is evaluated once (seed ``None``) whatever
+            ``seeds`` holds.
         seeds: the env reset seeds (e.g. 100 held-out seeds).
         nashconv: also compute NashConv (:mod:`platoon_env.analysis.nashconv`) per row.
         progress: print one line per row.
@@ -288,10 +290,11 @@ def evaluate(
     })
     for scen in scenarios:
         sname, cfg = _resolve_scenario(scen)
-        case_seeds: list[int | None] = seed_list if cfg.random_init else [None]
+        case_seeds: list[int | None] = seed_list if cfg.random_episodes else [None]
         if not case_seeds:
-            raise ValueError(f"seeds is empty, but scenario {sname!r} draws its initial "
-                             "states at random: give at least one seed")
+            raise ValueError(f"seeds is empty, but scenario {sname!r} draws its episodes "
+                             "at random (starts, sensor noise or packet loss): give at least "
+                             "one seed")
         table.meta["scenarios"][sname] = {"config": cfg.to_dict(), "seeds": case_seeds}
         for entry in policies:
             label, spec = entry if isinstance(entry, tuple) else (_label(entry), entry)

@@ -448,6 +448,13 @@ class PlatoonConfig:
         return any(s > 0 for s in self.init_noise)
 
     @property
+    def random_episodes(self) -> bool:
+        """The episodes depend on the reset seed: random starts, sensor noise or packet
+        loss (a V2V delay or a topology alone is deterministic)."""
+        return (self.random_init or any(s > 0 for s in self.sensor_noise)  # type: ignore[union-attr]
+                or self.packet_loss > 0.0)
+
+    @property
     def imperfect_information(self) -> bool:
         """True when some information option (sensor noise, V2V delay or loss, topology)
         differs from its default, i.e. the observation is not the perfect-information one."""

@@ -302,10 +302,11 @@ def evaluate_ray(
             sname, cfg = scen.name, scen
         else:
             sname, cfg = scen, make_config(scen)
-        case_seeds: list[int | None] = seed_list if cfg.random_init else [None]
+        case_seeds: list[int | None] = seed_list if cfg.random_episodes else [None]
         if not case_seeds:
-            raise ValueError(f"seeds is empty, but scenario {sname!r} draws its initial "
-                             "states at random: give at least one seed")
+            raise ValueError(f"seeds is empty, but scenario {sname!r} draws its episodes "
+                             "at random (starts, sensor noise or packet loss): give at least "
+                             "one seed")
         table.meta["scenarios"][sname] = {"config": cfg.to_dict(), "seeds": case_seeds}
         for entry in policies:  # all tasks are submitted before the first result is read
             jobs.append((sname, cfg, [remote.remote(entry, scen, s, nashconv, keep)

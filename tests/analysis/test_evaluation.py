@@ -671,3 +671,22 @@ def test_keep_rollouts_is_deprecated_and_ignored() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         evaluate_policies(zero, [cfg], nashconv=False)
+
+
+def test_noisy_information_is_evaluated_on_every_seed_and_reproducibly() -> None:
+    """Sensor noise or packet loss makes the episodes random even from a fixed start:
+    such a scenario runs on every seed given (not once with seed None, whose noise would
+    come from fresh entropy), and the same seeds give the same row."""
+    from platoon_env.analysis.evaluation import evaluate
+    from platoon_env.analysis.rollout import FunctionPolicy
+
+    cfg = make_config("leader_braking_realistic")
+    assert cfg.random_episodes and not cfg.random_init
+    assert not make_config("leader_braking").random_episodes
+    assert not make_config("leader_braking", v2v_delay=1).random_episodes
+    pol = FunctionPolicy(lambda obs: {a: 0.2 * o[3:4] for a, o in obs.items()}, "p")
+    a, b = (evaluate([pol], [cfg], [1, 2, 3], nashconv=False).rows[0] for _ in range(2))
+    assert a["seeds"] == 3 and a["J_sum"] == b["J_sum"]
+    single = [evaluate([pol], [cfg], [s], nashconv=False).rows[0]["J_sum"] for s in (1, 2, 3)]
+    assert a["J_sum"] == pytest.approx(np.mean(single), rel=1e-12)
+    assert len(set(single)) > 1
