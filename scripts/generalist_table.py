@@ -14,7 +14,7 @@ import argparse
 import json
 
 from platoon_env.cli.args import seeds_arg
-from platoon_env.core.scenarios import SCENARIOS
+from platoon_env.core.scenarios import SCENARIOS, make_config
 from platoon_env.rl.laws import LQLawPolicy
 from platoon_env.zoo import evaluate
 
@@ -30,28 +30,39 @@ def main() -> None:
     p.add_argument("--policy", default="generalist")
     p.add_argument("--scenario", nargs="+", default=list(SCENARIOS))
     p.add_argument("--out", default=None, help="also write the rows as JSON")
+    p.add_argument("--extrapolation", action="store_true",
+                   help="instead of the named scenarios, games outside the training "
+                        "distribution: N = 100, tau = 2 s, omega = 15, dt = 0.05 s")
     a = p.parse_args()
-    names = [a.policy, "lq_hold", "ppo_shipped", "nash_discrete"]
-    policies = [a.policy, ("lq_hold", LQLawPolicy), "ppo_shipped", "nash_discrete"]
+    scenarios: list = list(a.scenario)
+    if a.extrapolation:
+        cases = [("long_platoon", {"n_followers": 100}), ("paper_random", {"tau": 2.0}),
+                 ("paper_random", {"omega": 15.0}), ("leader_braking", {"tau": 2.0}),
+                 ("paper_random", {"dt": 0.05})]
+        scenarios = [make_config(n, **kw).replace(
+            name=n + " " + ", ".join(f"{k}={v:g}" for k, v in kw.items())) for n, kw in cases]
+    names = ["agent", "lq_hold", "ppo_shipped", "nash_discrete"]
+    policies = [("agent", a.policy), ("lq_hold", LQLawPolicy), "ppo_shipped", "nash_discrete"]
     print("| scenario | N | agent gap | lq_hold gap | ppo_shipped gap | learned share "
           "| coll agent/nash | NashConv agent | NashConv ppo_shipped |")
     print("|---|---|---|---|---|---|---|---|---|")
     rows = []
-    for s in a.scenario:
+    for s in scenarios:
         t = evaluate(policies, [s], a.seeds, progress=False)
+        s = s if isinstance(s, str) else s.name
         r = {n: t.row(n, s) for n in names}
         J = {n: r[n]["J_sum"] for n in names}
         gap = {n: J[n] / J["nash_discrete"] - 1.0 for n in names}
-        share = (J["lq_hold"] - J[a.policy]) / (J["lq_hold"] - J["nash_discrete"])
-        n_f = sum(1 for k in r[a.policy] if k.startswith("J_") and k[2:].isdigit())
-        rows.append({"scenario": s, "N": n_f, "seeds": r[a.policy]["seeds"], "J_sum": J,
+        share = (J["lq_hold"] - J["agent"]) / (J["lq_hold"] - J["nash_discrete"])
+        n_f = sum(1 for k in r["agent"] if k.startswith("J_") and k[2:].isdigit())
+        rows.append({"scenario": s, "N": n_f, "seeds": r["agent"]["seeds"], "J_sum": J,
                      "gap": gap, "learned_share": share,
                      "collisions": {n: r[n]["collision"] for n in names},
                      "nash_conv": {n: r[n]["nash_conv"] for n in names}})
-        print(f"| {s} | {n_f} | {100 * gap[a.policy]:+.2f} % | {100 * gap['lq_hold']:+.1f} % "
+        print(f"| {s} | {n_f} | {100 * gap['agent']:+.2f} % | {100 * gap['lq_hold']:+.1f} % "
               f"| {100 * gap['ppo_shipped']:+.1f} % | {100 * share:.0f} % "
-              f"| {_episodes(r[a.policy])}/{_episodes(r['nash_discrete'])} "
-              f"| {r[a.policy]['nash_conv']:.3g} | {r['ppo_shipped']['nash_conv']:.3g} |",
+              f"| {_episodes(r['agent'])}/{_episodes(r['nash_discrete'])} "
+              f"| {r['agent']['nash_conv']:.3g} | {r['ppo_shipped']['nash_conv']:.3g} |",
               flush=True)
     if a.out:
         with open(a.out, "w", encoding="utf-8") as f:

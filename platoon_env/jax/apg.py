@@ -128,8 +128,8 @@ class APGConfig:
     """
 
     scenario: str = GENERALIST
-    sizes: tuple[tuple[int, float], ...] = ((4, 1.0),)
-    iterations: int = 1000
+    sizes: tuple[tuple[int, float], ...] = ((4, 1.0), (12, 1.0), (50, 1.0))
+    iterations: int = 1600
     batch: int = 256
     pool: int = 512
     learning_rate: float = 1e-3
@@ -137,7 +137,7 @@ class APGConfig:
     hidden: tuple[int, ...] = (64, 64)
     action_bound: float = 8.0
     residual_scale: float = 8.0
-    residual_space: str = "input"
+    residual_space: str = "prediction"
     prediction_scale: tuple[float, float, float] = (100.0, 10.0, 1.0)
     observation: str = "v2v"
     eval_every: int = 50

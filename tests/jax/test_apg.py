@@ -5,6 +5,7 @@ starts from)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -157,3 +158,16 @@ def test_a_cli_run_writes_an_agent_the_cli_evaluates(tmp_path: Any) -> None:
                      "--no-nashconv", "--quiet", "--out", str(tmp_path / "ev")]) == 0
     rows = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
     assert any(r["policy"] == "agent" for r in (rows["rows"] if isinstance(rows, dict) else rows))
+
+
+@pytest.mark.slow
+def test_a_seed_gives_the_same_weights_and_another_seed_others() -> None:
+    ac = apg.APGConfig(sizes=((2, 1.0), (3, 1.0)), iterations=3, batch=8, pool=6,
+                       hidden=(8,), eval_every=1)
+    a, b = apg.train(ac), apg.train(ac)
+    c = apg.train(dataclasses.replace(ac, seed=1))
+    for x, y in zip(jax.tree.leaves(a.actor), jax.tree.leaves(b.actor), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert [r["loss"] for r in a.history] == [r["loss"] for r in b.history]
+    assert any(not np.array_equal(x, z) for x, z in zip(jax.tree.leaves(a.actor),
+                                                      jax.tree.leaves(c.actor), strict=True))

@@ -54,3 +54,21 @@ def test_default_policies_are_the_registry() -> None:
     assert set(default_policies(include_closed_loop=True, include_rl=False)) == set(
         available_baselines())
     assert SHIPPED_POLICY not in names
+
+
+@pytest.mark.parametrize("scenario", ["paper_random", "leader_braking", "stop_and_go"])
+def test_the_shipped_generalist_is_near_nash_on_held_out_seeds(scenario: str) -> None:
+    """The generalist agent (numpy, V2V observation) against nash_discrete in the numpy
+    env: within 5 % of its mean per-vehicle PI (docs/rl.md, "The generalist agent")."""
+    from platoon_env.analysis.rollout import rollout, rollout_batch
+    from platoon_env.zoo.specs import GENERALIST_POLICY, make_policy, shipped_path
+
+    assert shipped_path(GENERALIST_POLICY).is_file()
+    cfg = make_config(scenario)
+    agent = make_policy(GENERALIST_POLICY, cfg)
+    assert agent.agent.observation == "v2v" and agent.agent.residual == "lq_hold"
+    seeds = list(range(10_000, 10_008))  # one start repeated where the start is fixed
+    J = rollout_batch(cfg, lambda o: agent.inputs_batch(o, config=cfg), seeds).pi.mean()
+    nash = make_policy("nash_discrete", cfg)
+    J_nash = np.mean([rollout(cfg, nash, s).pi.mean() for s in seeds])
+    assert J <= 1.05 * J_nash
