@@ -23,7 +23,12 @@ from platoon_env.jax import apg  # noqa: E402
 from platoon_env.jax.env import pi_of  # noqa: E402
 from platoon_env.jax.imperfect import key_draws  # noqa: E402
 from platoon_env.jax.ppo import ObsNorm, _init_mlp, _mlp  # noqa: E402
-from platoon_env.rl.laws import lq_hold_inputs, lq_v2v_plan  # noqa: E402
+from platoon_env.rl.laws import (  # noqa: E402
+    hold_effect,
+    lq_corrected_inputs,
+    lq_hold_inputs,
+    lq_v2v_plan,
+)
 
 
 def _games(n: int = 3) -> list[Any]:
@@ -45,10 +50,16 @@ def _reference_jacobian(ac: apg.APGConfig, pool: Any, actor: Any, norm: ObsNorm,
         def body(state: Any, _: None) -> Any:
             obs = env.obs_fields_of(state, pr)
             o = obs[..., :12]
-            f = jnp.concatenate([o, lq_v2v_plan(tb, o)[2]], axis=-1)
-            a = jax.vmap(lambda c, z: _mlp(c, z)[0])(copies, norm(f))
-            u = jnp.clip(lq_hold_inputs(tb, o) + ac.residual_scale * jnp.clip(a, -1, 1),
-                         -ac.action_bound, ac.action_bound)
+            parts = [o, lq_v2v_plan(tb, o)[2]]
+            if ac.residual_space == "prediction":
+                parts.append(hold_effect(tb, o))
+            f = jnp.concatenate(parts, axis=-1)
+            a = jnp.clip(jax.vmap(_mlp)(copies, norm(f)), -1, 1)
+            if ac.residual_space == "prediction":
+                u = lq_corrected_inputs(tb, o, jnp.asarray(ac.prediction_scale) * a)
+            else:
+                u = lq_hold_inputs(tb, o) + ac.residual_scale * a[..., 0]
+            u = jnp.clip(u, -ac.action_bound, ac.action_bound)
             return env.transition(state, u, draws, pr)[0], None
 
         final = jax.lax.scan(body, env.reset_to(x, None, pr), None,
@@ -63,11 +74,14 @@ def _reference_jacobian(ac: apg.APGConfig, pool: Any, actor: Any, norm: ObsNorm,
     return jax.jacrev(mean_log_J)(copies)  # leaves (N, N, ...): [i, j] = dJ_i/dtheta_j
 
 
-def test_own_gradient_is_the_diagonal_of_the_per_vehicle_jacobian() -> None:
-    ac = apg.APGConfig(scenario="leader_braking", hidden=(8,), residual_scale=2.0)
+@pytest.mark.parametrize("space", ["input", "prediction"])
+def test_own_gradient_is_the_diagonal_of_the_per_vehicle_jacobian(space: str) -> None:
+    ac = apg.APGConfig(scenario="leader_braking", hidden=(8,), residual_scale=2.0,
+                       residual_space=space, prediction_scale=(4.0, 1.0, 0.3))
     pool = apg.pool_of(_games(), np.full((3, 3), 0.3))
-    actor = _init_mlp(jax.random.key(3), [15, 8, 1], 1.0)  # gain 1: a non-trivial residual
-    norm = ObsNorm(jnp.zeros(15), jnp.full(15, 4.0))
+    # gain 1: a non-trivial residual
+    actor = _init_mlp(jax.random.key(3), [ac.obs_dim, 8, ac.action_dim], 1.0)
+    norm = ObsNorm(jnp.zeros(ac.obs_dim), jnp.full(ac.obs_dim, 4.0))
     params, tables, x0 = apg._draw(pool, jax.random.key(4), 5)
     value, g = apg.own_gradient(ac, pool, actor, norm, params, tables, x0)
     jac = _reference_jacobian(ac, pool, actor, norm, params, tables, x0)
