@@ -80,7 +80,7 @@ from platoon_env.core.scenarios import SCENARIOS, make_config
 from platoon_env.jax.env import PlatoonJaxEnv, make_env, pi_of
 from platoon_env.jax.imperfect import key_draws
 from platoon_env.jax.params import JaxLawTables, Static, law_tables, stack_params
-from platoon_env.jax.ppo import ObsNorm, _init_mlp, _mlp, write_actor
+from platoon_env.jax.ppo import ObsNorm, _init_mlp, _jsonable, _mlp, write_actor
 from platoon_env.rl.distribution import ConfigDistribution
 from platoon_env.rl.laws import hold_effect, lq_corrected_inputs, lq_hold_inputs, lq_v2v_plan
 
@@ -94,7 +94,6 @@ Layers = list[dict[str, Array]]
 GENERALIST = "generalist"
 
 _BASE = sim.OBS_DIM
-_OBSERVATIONS = ("plain", "v2v")
 _LOG_EPS = 1e-3  # J_i in log(J_i + eps): a floor far below any PI of the distribution
 _NORM_EPS = 1e-6
 
@@ -148,22 +147,14 @@ class APGConfig:
         if self.scenario != GENERALIST and self.scenario not in SCENARIOS:
             raise ValueError(f"scenario must be {GENERALIST!r} or one of "
                              f"{', '.join(SCENARIOS)}, got {self.scenario!r}")
-        if self.observation not in _OBSERVATIONS:
-            raise ValueError(f"observation must be one of {tuple(_OBSERVATIONS)}, got "
-                             f"{self.observation!r}")
         sizes = tuple((int(n), float(w)) for n, w in self.sizes)
         if not sizes or any(n < 1 or not w > 0 for n, w in sizes):
             raise ValueError(f"sizes must be (N >= 1, weight > 0) pairs, got {self.sizes!r}")
         object.__setattr__(self, "sizes", sizes)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        if self.residual_space not in ("input", "prediction"):
-            raise ValueError(f"residual_space must be 'input' or 'prediction', got "
-                             f"{self.residual_space!r}")
-        scale = tuple(float(c) for c in self.prediction_scale)
-        if len(scale) != 3 or not all(np.isfinite(c) and c > 0 for c in scale):
-            raise ValueError(f"prediction_scale must be 3 finite values > 0, got "
-                             f"{self.prediction_scale!r}")
-        object.__setattr__(self, "prediction_scale", scale)
+        # the agent's own fields (observation, residual space, prediction scale) are
+        # checked, and the scale normalised, by the AgentSpec they make
+        object.__setattr__(self, "prediction_scale", self.agent_spec().prediction_scale)
         for name in ("iterations", "batch", "pool", "eval_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -205,6 +196,13 @@ class APGOutput(NamedTuple):
 
 
 # ---------------------------------------------------------------------- games
+def _tables_map(f: Callable[..., Array], *tables: JaxLawTables) -> JaxLawTables:
+    """``f`` over the arrays of law tables (``jax.tree.map`` would also map K, an int)."""
+    arrays = {name: f(*(getattr(t, name) for t in tables))
+              for name in JaxLawTables._fields if name != "n_steps"}
+    return JaxLawTables(n_steps=tables[0].n_steps, **arrays)
+
+
 #: ``vmap`` axes of stacked law tables: every array on its leading axis, K not mapped.
 _TABLE_AXES: Any = JaxLawTables(*[None if f == "n_steps" else 0  # type: ignore[arg-type]
                                   for f in JaxLawTables._fields])
@@ -239,9 +237,7 @@ def pool_of(configs: Sequence[PlatoonConfig], noise: Any) -> _Pool:
     noise std ``noise`` (G, 3) of each, as one pool."""
     static, params = stack_params(configs)
     ts = [law_tables(c, jnp.float32) for c in configs]
-    tables = JaxLawTables(n_steps=ts[0].n_steps, **{
-        f: jnp.stack([getattr(t, f) for t in ts]) for f in JaxLawTables._fields
-        if f != "n_steps"})
+    tables = _tables_map(lambda *xs: jnp.stack(xs), *ts)
     return _Pool(make_env(configs[0]), static, params, tables, jnp.asarray(noise, jnp.float32))
 
 
@@ -250,8 +246,7 @@ def _draw(pool: _Pool, key: Array, size: int) -> tuple[Any, JaxLawTables, Array]
     k_game, k_start = jax.random.split(key)
     idx = jax.random.randint(k_game, (size,), 0, pool.noise.shape[0])
     params = jax.tree.map(lambda a: a[idx], pool.params)
-    tables = JaxLawTables(n_steps=pool.tables.n_steps, **{
-        f: getattr(pool.tables, f)[idx] for f in JaxLawTables._fields if f != "n_steps"})
+    tables = _tables_map(lambda a: a[idx], pool.tables)
     z = jax.random.normal(k_start, (size, pool.static.n_followers, 3), jnp.float32)
     return params, tables, params.x0.at[:, 1:].add(z * pool.noise[idx][:, None, :])
 
@@ -411,11 +406,3 @@ def export(out: APGOutput, path: str | os.PathLike[str], *,
         **dict(extra or {}),
     }
     return write_actor(path, out.actor, out.obs_norm, meta, exporter="platoon_env.jax.apg")
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
