@@ -22,8 +22,8 @@ differentiates the sum of J_i over the vehicles of parity p. A live vehicle i's
 predecessor i-1 is then a constant trajectory (its inputs are stopped, and its own
 state depends on nothing else of theta), so the pass gives exactly
 sum_(i of parity p) dJ_i/dtheta_i; the two passes together give g, for any N, at
-twice the cost of one backward pass (``tests/jax/test_apg.py`` checks g against the
-diagonal of the full Jacobian over per-vehicle copies). The V2V message P_i
+twice the cost of one backward pass; it equals the diagonal of the full Jacobian over
+per-vehicle copies of theta, without that Jacobian's N-fold cost. The V2V message P_i
 (:func:`platoon_env.rl.laws.lq_v2v_plan`) is computed from the predecessors'
 observations and enters the actor through ``stop_gradient`` as well: it is what the
 others send, not something vehicle i controls.
